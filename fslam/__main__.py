@@ -1,0 +1,7 @@
+"""``python -m fslam`` runs the command line."""
+
+from __future__ import annotations
+
+from fslam.cli import main
+
+main()

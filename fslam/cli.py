@@ -1,0 +1,444 @@
+"""The ``fslam`` command line: record, replay, info, repair, diff, view, demo, bench.
+
+Known errors (:class:`~fslam.errors.FslamError`) become one line on stderr and exit code 1 (``diff``
+uses 2 for errors, since 1 means "different"); usage errors exit 2.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from fslam import __version__
+from fslam.errors import FslamError
+
+__all__ = ["app", "main"]
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+app = typer.Typer(
+    name="fslam",
+    help="Record, replay, diff and inspect online functional-scene-graph SLAM runs (MCAP logs).",
+    no_args_is_help=True,
+    add_completion=False,
+    rich_markup_mode="rich",
+    pretty_exceptions_enable=False,
+)
+out = Console(highlight=False, soft_wrap=True)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+def _fail(exc: FslamError, code: int = 1) -> typer.Exit:
+    err.print(f"[bold red]error:[/] {exc}", markup=True, highlight=False)
+    return typer.Exit(code)
+
+
+@contextlib.contextmanager
+def _progress(description: str) -> Iterator[Callable[[int, int | None], None]]:
+    """A rich progress bar on stderr (only drawn on a terminal)."""
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err,
+        transient=True,
+    ) as prog:
+        task = prog.add_task(description, total=None)
+
+        def update(done: int, total: int | None) -> None:
+            prog.update(task, completed=done, total=total)
+
+        yield update
+
+
+def _version(value: bool) -> None:
+    if value:
+        out.print(f"fslam {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+) -> None:
+    """fslam: a faithful Functional-SLAM (CoRL 2026) built as an offline record/replay log tool."""
+
+
+def _resolve_recording(spec: str) -> tuple[str, str, list[Any]]:
+    """(pipeline, source kind, recipes) for ``fslam record SPEC``."""
+    from fslam.errors import ConfigError
+    from fslam.pipeline import find_preset, load_recipe, preset_names, source_names
+
+    preset = find_preset(spec)
+    if preset is not None:
+        recipe = load_recipe(preset)
+        pipeline = recipe.preset.get("pipeline")
+        source = recipe.preset.get("source")
+        if not pipeline or not source:
+            raise ConfigError(f"{preset}: a recording preset needs [preset] pipeline and source")
+        return str(pipeline), str(source), [recipe]
+    if spec in source_names():
+        return "demo", spec, []
+    known = ", ".join(preset_names() + source_names())
+    raise ConfigError(f"{spec!r} is neither a preset (recorders/*.toml) nor a source kind; known: {known}")
+
+
+@app.command()
+def record(
+    source: Annotated[
+        str, typer.Argument(help="A preset name (recorders/<name>.toml), a preset path, or a source kind.")
+    ],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Log to write (must not exist).")],
+    recipe: Annotated[
+        list[Path] | None, typer.Option("--recipe", help="Extra TOML overlay (repeatable).")
+    ] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a config key: key=value (repeatable).")
+    ] = None,
+    frames: Annotated[int | None, typer.Option("--frames", help="Stop after N frames.")] = None,
+) -> None:
+    """Record a run live: source, every stage, every external call.
+
+    [bold]Examples[/]
+
+      fslam record demo -o run.mcap
+
+      fslam record synthetic-kitchen -o run.mcap --set run.seed=3
+    """
+    from fslam.pipeline import load_recipe
+    from fslam.pipeline import record as run_record
+
+    try:
+        pipeline, kind, recipes = _resolve_recording(source)
+        recipes += [load_recipe(p) for p in recipe or []]
+        sets = list(set_ or [])
+        if frames is not None:
+            sets.append(f"run.max_frames={frames}")
+        with _progress(f"record {output.name}") as update:
+            result = run_record(
+                pipeline_name=pipeline,
+                source_name=kind,
+                recipes=recipes,
+                sets=sets,
+                out=output,
+                progress=update,
+            )
+    except FslamError as exc:
+        raise _fail(exc) from None
+    note = "" if result.status == "complete" else f" ({result.status}; the log is complete)"
+    out.print(f"recorded {result.frames} frames to {result.path}{note}")
+
+
+@app.command()
+def replay(
+    log: Annotated[Path, typer.Argument(help="The log to replay.")],
+    recipes: Annotated[
+        list[Path] | None, typer.Argument(help="Replay recipes (TOML overlays), applied in order.")
+    ] = None,
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="Log to write (must not exist).")
+    ] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a config key: key=value (repeatable).")
+    ] = None,
+    from_stage: Annotated[
+        str | None,
+        typer.Option(
+            "--from", help="First stage to recompute (default: a recipe's [replay] from, else map)."
+        ),
+    ] = None,
+    standalone: Annotated[
+        bool, typer.Option("--standalone", help="Write a full copy instead of an overlay.")
+    ] = False,
+    cassette: Annotated[
+        str | None, typer.Option("--cassette", help="External calls: replay (default), fill or record.")
+    ] = None,
+) -> None:
+    """Replay a log, recomputing a stage and everything after it.
+
+    [bold]Examples[/]
+
+      fslam replay run.mcap -o same.mcap
+
+      fslam replay run.mcap replays/no-context.toml -o ablation.mcap
+
+      fslam replay run.mcap --from track --set track.kf_trans_m=0.5 -o b.mcap
+    """
+    from fslam.pipeline import load_recipe
+    from fslam.pipeline import replay as run_replay
+
+    if output is None:
+        err.print("[bold red]error:[/] missing option -o/--output")
+        raise typer.Exit(2)
+    try:
+        loaded = [load_recipe(p) for p in recipes or []]
+        sets = list(set_ or [])
+        if cassette is not None:
+            sets.append(f"cassette.mode={json.dumps(cassette)}")
+        with _progress(f"replay {output.name}") as update:
+            result = run_replay(
+                log,
+                out=output,
+                recipes=loaded,
+                sets=sets,
+                from_stage=from_stage,
+                standalone=standalone,
+                progress=update,
+            )
+    except FslamError as exc:
+        raise _fail(exc) from None
+    recomputed = [s.name for s in result.stages if s.mode.value == "replayed"]
+    kind = "standalone log" if standalone else "overlay"
+    out.print(
+        f"replayed {result.frames} frames ({', '.join(recomputed)} recomputed) to {result.path} ({kind})"
+    )
+
+
+@app.command()
+def info(
+    log: Annotated[Path, typer.Argument(help="The log.")],
+    json_: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """Channels, counts, duration, stages (live / replayed), overlay chain, truncation.
+
+    [bold]Example[/]
+
+      fslam info run.mcap
+    """
+    from fslam.log import open_log
+    from fslam.log.info import log_info
+
+    try:
+        li = log_info(open_log(log))
+    except FslamError as exc:
+        raise _fail(exc) from None
+    if json_:
+        out.print_json(json.dumps(li.to_json()))
+        return
+    state = (
+        "[bold red]TRUNCATED[/] — " + li.truncation_note + " (run `fslam repair`)"
+        if li.truncated
+        else "complete"
+    )
+    out.print(f"[bold]{li.path}[/]  {li.size_bytes / 1e6:.2f} MB  {state}")
+    out.print(
+        f"created by fslam {li.fslam_version} ({li.created_by}), pipeline {li.pipeline}, source {li.source.get('kind', '?')}"
+    )
+    out.print(
+        f"{li.frames} frames, {li.message_count} messages, {li.duration_s:.2f} s"
+        + (f", end: {li.end_status}" if li.end_status else "")
+    )
+    out.print("stages: " + ", ".join(f"{n} ({m})" for n, m in li.stages))
+    if len(li.chain) > 1:
+        out.print(
+            "overlay chain: "
+            + " → ".join(
+                f"{p} [{c}{' overlay' if o else ''}{' from ' + s if s else ''}]" for p, c, o, s in li.chain
+            )
+        )
+    table = Table(show_edge=False, pad_edge=False)
+    for col in ("topic", "schema", "v", "messages", "stage", "file"):
+        table.add_column(col)
+    for c in li.channels:
+        table.add_row(c.topic, c.schema, str(c.version or ""), str(c.count), c.stage, Path(c.file).name)
+    out.print(table)
+    if li.attachments:
+        out.print("attachments: " + ", ".join(li.attachments))
+
+
+@app.command()
+def repair(
+    log: Annotated[Path, typer.Argument(help="A truncated log (its recorder was killed).")],
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="Repaired log (default: <name>.repaired.mcap).")
+    ] = None,
+) -> None:
+    """Write a complete copy of everything recoverable from a truncated log (the input is never changed).
+
+    [bold]Example[/]
+
+      fslam repair crashed.mcap -o fixed.mcap
+    """
+    from fslam.log.repair import repair_log
+
+    target = output or log.with_name(f"{log.stem}.repaired.mcap")
+    try:
+        r = repair_log(log, target)
+    except FslamError as exc:
+        raise _fail(exc) from None
+    what = f"truncated: {r.note}" if r.was_truncated else "was complete"
+    out.print(
+        f"repaired {r.source} ({what}) → {r.output}: {r.messages} messages on {r.channels} channels, {r.attachments} attachments"
+    )
+
+
+@app.command()
+def diff(
+    a: Annotated[Path, typer.Argument(help="First log.")],
+    b: Annotated[Path, typer.Argument(help="Second log.")],
+    json_: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    ignore: Annotated[
+        list[str] | None,
+        typer.Option("--ignore", help="Topic pattern to skip (repeatable; default /*/timing)."),
+    ] = None,
+) -> None:
+    """Compare two logs channel by channel: the first differing frame per channel.
+
+    Exit 0 when identical, 1 when different, 2 on error.
+
+    [bold]Example[/]
+
+      fslam diff run.mcap replay.mcap --json
+    """
+    from fslam.diff import diff_logs
+    from fslam.diff.channels import DEFAULT_IGNORE
+    from fslam.log import open_log
+
+    try:
+        result = diff_logs(open_log(a), open_log(b), ignore=tuple(ignore) if ignore else DEFAULT_IGNORE)
+    except FslamError as exc:
+        raise _fail(exc, code=2) from None
+    if json_:
+        out.print_json(json.dumps(result.to_json()))
+    elif result.identical:
+        out.print(f"identical: {len(result.channels)} channels")
+    else:
+        out.print(
+            f"different: {len(result.differing())} of {len(result.channels)} channels, first at frame {result.first_frame}"
+        )
+        table = Table(show_edge=False, pad_edge=False)
+        for col in ("topic", "status", "first frame", "A", "B", "what"):
+            table.add_column(col)
+        for c in result.differing():
+            table.add_row(
+                c.topic, c.status.value, str(c.first_frame), str(c.count_a), str(c.count_b), c.reason
+            )
+        out.print(table)
+    raise typer.Exit(0 if result.identical else 1)
+
+
+@app.command()
+def view(
+    log: Annotated[Path, typer.Argument(help="The log.")],
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="Recording to write (default: <name>.rrd).")
+    ] = None,
+    every: Annotated[int, typer.Option("--every", help="Log every N-th image (poses every frame).")] = 1,
+) -> None:
+    """Write a rerun recording (.rrd) of a log: images, depth, cameras and trajectories.
+
+    [bold]Example[/]
+
+      fslam view run.mcap -o run.rrd && rerun run.rrd
+    """
+    from fslam.log import open_log
+    from fslam.viz import write_rrd
+
+    target = output or log.with_suffix(".rrd")
+    try:
+        r = write_rrd(open_log(log), target, image_every=every)
+    except FslamError as exc:
+        raise _fail(exc) from None
+    out.print(f"wrote {r.path}: {r.frames} frames, {r.images} images (open with `rerun {r.path}`)")
+
+
+@app.command()
+def demo(
+    out_dir: Annotated[
+        Path, typer.Option("--out", help="Directory for the demo's files (a new run-NNN inside).")
+    ] = Path("fslam-demo"),
+) -> None:
+    """Record the embedded default source, replay it, diff, change a stage, diff again, and view.
+
+    [bold]Example[/]
+
+      fslam demo
+    """
+    from fslam.demo import run_demo
+
+    try:
+        report = run_demo(out_dir, say=out.print)
+    except FslamError as exc:
+        raise _fail(exc) from None
+    out.print(f"demo files in {report.directory}")
+
+
+@app.command()
+def config(
+    source: Annotated[str, typer.Argument(help="A preset name or path, a source kind, or a log (.mcap).")],
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a config key: key=value (repeatable).")
+    ] = None,
+) -> None:
+    """Print the resolved config as TOML, each key with its one-line doc.
+
+    [bold]Examples[/]
+
+      fslam config demo
+
+      fslam config run.mcap
+    """
+    from fslam.pipeline import default_config, get_pipeline, get_source, resolve_config
+    from fslam.pipeline.config import Recipe, describe_toml
+
+    try:
+        if source.endswith(".mcap"):
+            from fslam.config import strip_redacted
+            from fslam.log import open_log
+
+            info = open_log(source).run_info
+            pipe, kind = get_pipeline(info.pipeline), get_source(str(info.source.get("kind", "")))
+            base = resolve_config(
+                default_config(pipe, kind), [Recipe(source, strip_redacted(info.config), {}, {})]
+            )
+            cfg = resolve_config(base, (), list(set_ or []))
+        else:
+            pipeline, kind_name, recipes = _resolve_recording(source)
+            cfg = resolve_config(
+                default_config(get_pipeline(pipeline), get_source(kind_name)), recipes, list(set_ or [])
+            )
+    except FslamError as exc:
+        raise _fail(exc) from None
+    out.print(describe_toml(cfg), markup=False, highlight=False)
+
+
+@app.command()
+def bench(
+    suite: Annotated[str, typer.Argument(help="Benchmark suite: log.")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Results directory.")] = Path("benchmarks/results"),
+    quick: Annotated[bool, typer.Option("--quick", help="Fewer frames and repetitions (smoke run).")] = False,
+) -> None:
+    """Run a benchmark suite and write its results table under benchmarks/results/<suite>/.
+
+    [bold]Example[/]
+
+      fslam bench log
+    """
+    from fslam.bench import run_suite
+
+    try:
+        path = run_suite(suite, out_dir, quick=quick, say=out.print)
+    except FslamError as exc:
+        raise _fail(exc) from None
+    out.print(f"results in {path}")
+
+
+def main() -> None:
+    """Entry point of the ``fslam`` console script."""
+    try:
+        app()
+    except FslamError as exc:  # errors raised outside a command body
+        err.print(f"error: {exc}")
+        sys.exit(1)

@@ -1,0 +1,388 @@
+"""How message types map onto MCAP channels: schemas, encodings, lanes, and Foxglove views.
+
+A *logical topic* (``/track/result``) is what a stage emits. A codec turns one message on a logical
+topic into one or more *physical* MCAP channels: the primary channel(s) it is decoded from, and
+optional *view* channels in Foxglove schemas so that Foxglove and ``rerun mcap convert`` show
+images, cameras and poses without fslam. Large payloads go to the *bulk* lane, everything else to
+the *small* lane; the writer keeps the lanes in separate chunks, so reading the small stage channels
+never decompresses image data.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from fslam import msgs
+from fslam.log.errors import IncompleteMessageError, LogError
+from fslam.msgs import CameraIntrinsics, Frame
+
+__all__ = [
+    "ChannelDef",
+    "Codec",
+    "FrameCodec",
+    "ImageFormat",
+    "Lane",
+    "ProtoCodec",
+    "codec_for_topic",
+    "matrix_to_quat_xyzw",
+]
+
+META_TOPIC = "fslam.topic"
+META_VERSION = "fslam.schema_version"
+META_ROLE = "fslam.role"
+META_PART = "fslam.part"
+META_LANE = "fslam.lane"
+
+
+class Lane(str, enum.Enum):
+    """Chunk lane of a channel."""
+
+    SMALL = "small"
+    BULK = "bulk"
+
+
+class ImageFormat(str, enum.Enum):
+    """How RGB images are stored on ``/sensor/rgb``."""
+
+    PNG = "png"  # foxglove.CompressedImage, lossless
+    RAW = "raw"  # foxglove.RawImage rgb8
+
+
+@dataclass(frozen=True)
+class ChannelDef:
+    """A physical MCAP channel: topic, schema and metadata."""
+
+    topic: str
+    schema_name: str
+    schema_data: bytes
+    lane: Lane
+    metadata: Mapping[str, str]
+    schema_encoding: str = "protobuf"
+    message_encoding: str = "protobuf"
+
+
+class Codec(Protocol):
+    """Maps messages of one logical topic to physical channels and back."""
+
+    topic: str
+    message_type: type
+
+    def channels(self) -> Sequence[ChannelDef]:
+        """All physical channels this codec writes (primary first)."""
+        ...
+
+    def encode(self, msg: Any) -> list[tuple[str, bytes]]:
+        """Encode one message into ``(physical topic, payload)`` pairs."""
+        ...
+
+    def primary_topics(self) -> Sequence[str]:
+        """Physical topics needed to decode a message."""
+        ...
+
+    def decode(self, parts: Mapping[str, bytes], frame: int, stamp_ns: int) -> Any:
+        """Rebuild the message from the payloads of its primary channels for one frame."""
+        ...
+
+
+_BULK_TYPES: frozenset[type] = frozenset(
+    {msgs.PointMap, msgs.KeyframeFeatures, msgs.DetectionSet, msgs.ObservationSet}
+)
+
+
+class ProtoCodec:
+    """One fslam protobuf channel per logical topic (plus an optional pose view)."""
+
+    def __init__(self, topic: str, message_type: type, *, stage: str) -> None:
+        self.topic = topic
+        self.message_type = message_type
+        self._codec = msgs.codec_for(message_type)
+        self._stage = stage
+        self._view: _PoseView | None = None
+        if message_type is msgs.TrackingResult:
+            self._view = _PoseView(f"{topic.rsplit('/', 1)[0]}/T_world_cam", "world", "camera", stage)
+
+    def channels(self) -> list[ChannelDef]:
+        primary = ChannelDef(
+            topic=self.topic,
+            schema_name=msgs.schema_name(self.message_type),
+            schema_data=self._codec.schema_data(),
+            lane=Lane.BULK if self.message_type in _BULK_TYPES else Lane.SMALL,
+            metadata={
+                META_TOPIC: self.topic,
+                META_VERSION: str(msgs.schema_version(self.message_type)),
+                META_ROLE: "primary",
+                "fslam.stage": self._stage,
+            },
+        )
+        return [primary] + ([self._view.channel(self.topic)] if self._view else [])
+
+    def encode(self, msg: Any) -> list[tuple[str, bytes]]:
+        out = [(self.topic, self._codec.encode(msg))]
+        if self._view is not None:
+            out.append(self._view.encode(msg.T_world_cam, msg.stamp_ns))
+        return out
+
+    def primary_topics(self) -> list[str]:
+        return [self.topic]
+
+    def decode(self, parts: Mapping[str, bytes], frame: int, stamp_ns: int) -> Any:
+        return self._codec.decode(parts[self.topic])
+
+
+def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a 3×3 rotation matrix (Shepperd's method, w ≥ 0)."""
+    m = np.asarray(R, dtype=np.float64)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    qa = np.array(q)
+    qa /= np.linalg.norm(qa)
+    return -qa if qa[3] < 0 else qa
+
+
+def _stamp(pb_ts: Any, stamp_ns: int) -> None:
+    pb_ts.seconds = stamp_ns // 1_000_000_000
+    pb_ts.nanos = stamp_ns % 1_000_000_000
+
+
+class _PoseView:
+    """A foxglove.FrameTransform view of a 4×4 camera-to-world pose (for viewers only)."""
+
+    def __init__(self, topic: str, parent: str, child: str, stage: str) -> None:
+        self.topic = topic
+        self.parent = parent
+        self.child = child
+        self.stage = stage
+
+    def channel(self, of_topic: str) -> ChannelDef:
+        return ChannelDef(
+            topic=self.topic,
+            schema_name="foxglove.FrameTransform",
+            schema_data=build_file_descriptor_set(FrameTransform).SerializeToString(),
+            lane=Lane.SMALL,
+            metadata={META_TOPIC: of_topic, META_ROLE: "view", "fslam.stage": self.stage},
+        )
+
+    def encode(self, T: np.ndarray, stamp_ns: int) -> tuple[str, bytes]:
+        if not isinstance(T, np.ndarray) or T.shape != (4, 4):
+            shape = getattr(T, "shape", type(T).__name__)
+            raise LogError(f"{self.topic}: the pose must be a 4×4 matrix, got {shape}")
+        pb = FrameTransform(parent_frame_id=self.parent, child_frame_id=self.child)
+        _stamp(pb.timestamp, stamp_ns)
+        t = np.asarray(T, dtype=np.float64)
+        pb.translation.x, pb.translation.y, pb.translation.z = (float(v) for v in t[:3, 3])
+        q = matrix_to_quat_xyzw(t[:3, :3])
+        pb.rotation.x, pb.rotation.y, pb.rotation.z, pb.rotation.w = (float(v) for v in q)
+        return self.topic, pb.SerializeToString(deterministic=True)
+
+
+@dataclass(frozen=True, eq=False)
+class GtPose:
+    frame: int
+    stamp_ns: int
+    T_world_cam: np.ndarray
+
+
+class FrameCodec:
+    """The sensor frame over Foxglove channels.
+
+    ``/sensor/rgb`` (CompressedImage PNG or RawImage rgb8), ``/sensor/depth`` (RawImage 16UC1, the
+    depth scale in the channel metadata), ``/sensor/camera_info`` (CameraCalibration), and, when the
+    source knows it, ``/gt/pose`` (exact 4×4, fslam schema) with its ``/gt/T_world_cam`` view
+    (FrameTransform world → camera_gt).
+    """
+
+    def __init__(
+        self, topic: str, *, depth_units_per_m: float, image_format: ImageFormat, stage: str = "source"
+    ) -> None:
+        if topic != "/sensor":
+            raise LogError(f"the frame codec writes under /sensor, not {topic!r}")
+        self.topic = topic
+        self.message_type = Frame
+        self.depth_units_per_m = float(depth_units_per_m)
+        self.image_format = image_format
+        self._stage = stage
+        self._gt_codec = msgs.codec_for(GtPose)
+        self._gt_view = _PoseView("/gt/T_world_cam", "world", "camera_gt", stage)
+
+    def _meta(self, part: str, **extra: str) -> dict[str, str]:
+        meta = {
+            META_TOPIC: self.topic,
+            META_VERSION: str(msgs.schema_version(Frame)),
+            META_ROLE: "primary",
+            META_PART: part,
+            "fslam.stage": self._stage,
+        }
+        meta.update(extra)
+        return meta
+
+    def channels(self) -> list[ChannelDef]:
+        image_cls = CompressedImage if self.image_format is ImageFormat.PNG else RawImage
+        return [
+            ChannelDef(
+                "/sensor/rgb",
+                image_cls.DESCRIPTOR.full_name,
+                build_file_descriptor_set(image_cls).SerializeToString(),
+                Lane.BULK,
+                self._meta("rgb", **{"fslam.image_format": self.image_format.value}),
+            ),
+            ChannelDef(
+                "/sensor/depth",
+                "foxglove.RawImage",
+                build_file_descriptor_set(RawImage).SerializeToString(),
+                Lane.BULK,
+                self._meta("depth", **{"fslam.depth_units_per_m": json.dumps(self.depth_units_per_m)}),
+            ),
+            ChannelDef(
+                "/sensor/camera_info",
+                "foxglove.CameraCalibration",
+                build_file_descriptor_set(CameraCalibration).SerializeToString(),
+                Lane.SMALL,
+                self._meta("camera_info"),
+            ),
+            ChannelDef(
+                "/gt/pose",
+                "fslam.GtPose",
+                self._gt_codec.schema_data(),
+                Lane.SMALL,
+                self._meta("gt_pose"),
+            ),
+            self._gt_view.channel(self.topic),
+        ]
+
+    def primary_topics(self) -> list[str]:
+        return ["/sensor/rgb", "/sensor/depth", "/sensor/camera_info", "/gt/pose"]
+
+    def encode(self, msg: Frame) -> list[tuple[str, bytes]]:
+        rgb = msg.rgb
+        if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise LogError(f"frame {msg.frame}: rgb must be H×W×3 uint8, got {rgb.dtype} {rgb.shape}")
+        h, w = rgb.shape[:2]
+        out: list[tuple[str, bytes]] = []
+        if self.image_format is ImageFormat.PNG:
+            ok, png = cv2.imencode(
+                ".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1]
+            )
+            if not ok:
+                raise LogError(f"frame {msg.frame}: PNG encoding failed")
+            img = CompressedImage(frame_id="camera", format="png", data=png.tobytes())
+        else:
+            img = RawImage(
+                frame_id="camera", width=w, height=h, encoding="rgb8", step=3 * w, data=rgb.tobytes()
+            )
+        _stamp(img.timestamp, msg.stamp_ns)
+        out.append(("/sensor/rgb", img.SerializeToString(deterministic=True)))
+        if msg.depth is not None:
+            d = msg.depth
+            if d.dtype != np.uint16 or d.shape != (h, w):
+                raise LogError(f"frame {msg.frame}: depth must be {h}×{w} uint16, got {d.dtype} {d.shape}")
+            if msg.depth_units_per_m != self.depth_units_per_m:
+                raise LogError(
+                    f"frame {msg.frame}: depth scale {msg.depth_units_per_m} differs from the channel's "
+                    f"{self.depth_units_per_m} units/m"
+                )
+            dimg = RawImage(
+                frame_id="camera",
+                width=w,
+                height=h,
+                encoding="16UC1",
+                step=2 * w,
+                data=np.ascontiguousarray(d, dtype="<u2").tobytes(),
+            )
+            _stamp(dimg.timestamp, msg.stamp_ns)
+            out.append(("/sensor/depth", dimg.SerializeToString(deterministic=True)))
+        cam = msg.camera
+        cal = CameraCalibration(
+            frame_id="camera", width=cam.width, height=cam.height, distortion_model="plumb_bob"
+        )
+        _stamp(cal.timestamp, msg.stamp_ns)
+        cal.D.extend([0.0] * 5)
+        cal.K.extend([cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0])
+        cal.R.extend([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+        cal.P.extend([cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+        out.append(("/sensor/camera_info", cal.SerializeToString(deterministic=True)))
+        if msg.T_world_cam_gt is not None:
+            gt = GtPose(msg.frame, msg.stamp_ns, np.asarray(msg.T_world_cam_gt, dtype=np.float64))
+            out.append(("/gt/pose", self._gt_codec.encode(gt)))
+            out.append(self._gt_view.encode(gt.T_world_cam, msg.stamp_ns))
+        return out
+
+    def decode(self, parts: Mapping[str, bytes], frame: int, stamp_ns: int) -> Frame:
+        if "/sensor/rgb" not in parts or "/sensor/camera_info" not in parts:
+            missing = [t for t in ("/sensor/rgb", "/sensor/camera_info") if t not in parts]
+            raise IncompleteMessageError(f"frame {frame}: missing {', '.join(missing)}")
+        raw = parts["/sensor/rgb"]
+        if self.image_format is ImageFormat.PNG:
+            img = CompressedImage.FromString(raw)
+            bgr = cv2.imdecode(np.frombuffer(img.data, dtype=np.uint8), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise LogError(f"frame {frame}: /sensor/rgb holds an undecodable {img.format!r} image")
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        else:
+            rimg = RawImage.FromString(raw)
+            rgb = np.frombuffer(rimg.data, dtype=np.uint8).reshape(rimg.height, rimg.width, 3)
+        depth = None
+        if "/sensor/depth" in parts:
+            dimg = RawImage.FromString(parts["/sensor/depth"])
+            if dimg.encoding != "16UC1":
+                raise LogError(f"frame {frame}: /sensor/depth encoding {dimg.encoding!r}, expected 16UC1")
+            depth = np.frombuffer(dimg.data, dtype="<u2").reshape(dimg.height, dimg.width).astype(np.uint16)
+        cal = CameraCalibration.FromString(parts["/sensor/camera_info"])
+        camera = CameraIntrinsics(int(cal.width), int(cal.height), cal.K[0], cal.K[4], cal.K[2], cal.K[5])
+        gt = None
+        if "/gt/pose" in parts:
+            gt = self._gt_codec.decode(parts["/gt/pose"]).T_world_cam
+        return Frame(frame, stamp_ns, rgb, depth, self.depth_units_per_m, camera, gt)
+
+
+def codec_for_topic(
+    topic: str,
+    message_type: type,
+    *,
+    stage: str,
+    channel_metadata: Mapping[str, Mapping[str, str]] | None = None,
+    depth_units_per_m: float = 1000.0,
+    image_format: ImageFormat = ImageFormat.PNG,
+) -> Codec:
+    """The codec for a logical topic.
+
+    Args:
+        topic: Logical topic.
+        message_type: Registered message type of the topic.
+        stage: Stage that writes the topic.
+        channel_metadata: When reading, the metadata of the physical channels by topic (restores the
+            depth scale and image format the writer used).
+        depth_units_per_m: Depth scale of frames (writing).
+        image_format: RGB storage (writing).
+    """
+    if message_type is Frame:
+        if channel_metadata is not None:
+            rgb_meta = channel_metadata.get("/sensor/rgb", {})
+            depth_meta = channel_metadata.get("/sensor/depth", {})
+            image_format = ImageFormat(rgb_meta.get("fslam.image_format", image_format.value))
+            if "fslam.depth_units_per_m" in depth_meta:
+                depth_units_per_m = float(json.loads(depth_meta["fslam.depth_units_per_m"]))
+        return FrameCodec(topic, depth_units_per_m=depth_units_per_m, image_format=image_format, stage=stage)
+    return ProtoCodec(topic, message_type, stage=stage)

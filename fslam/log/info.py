@@ -1,0 +1,113 @@
+"""What ``fslam info`` reports about a log."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from fslam.log.reader import Log
+
+__all__ = ["ChannelSummary", "LogInfo", "log_info"]
+
+
+@dataclass(frozen=True)
+class ChannelSummary:
+    """One channel in the info table."""
+
+    topic: str
+    schema: str
+    version: int
+    count: int
+    stage: str
+    role: str
+    file: str
+
+
+@dataclass(frozen=True)
+class LogInfo:
+    """Summary of a log.
+
+    Attributes:
+        path: The log.
+        size_bytes: File size.
+        truncated: The recorder did not finish (no summary); ``fslam repair`` fixes it.
+        truncation_note: Where the recoverable data ends.
+        created_by: record / replay / repair.
+        pipeline: Pipeline name.
+        fslam_version: fslam that wrote it.
+        source: Source description.
+        stages: (stage, mode) in order.
+        chain: The overlay chain, newest first: (path, created_by, overlay, from_stage).
+        channels: Per-channel summary.
+        message_count: Messages over all channels.
+        frames: Frames (``/source/frame`` ticks).
+        duration_s: Last minus first log time.
+        attachments: Attachment names.
+        end_status: Status in the end record (``complete``, ``stopped``, ``error: ...``), or empty.
+    """
+
+    path: str
+    size_bytes: int
+    truncated: bool
+    truncation_note: str
+    created_by: str
+    pipeline: str
+    fslam_version: str
+    source: dict[str, Any]
+    stages: list[tuple[str, str]]
+    chain: list[tuple[str, str, bool, str]]
+    channels: list[ChannelSummary]
+    message_count: int
+    frames: int
+    duration_s: float
+    attachments: list[str]
+    end_status: str
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-serialisable form."""
+        return asdict(self)
+
+
+def log_info(log: Log) -> LogInfo:
+    """Summarise an opened log (reads summaries and, for a truncated file, the recovered records)."""
+    top = log.files[0]
+    chans = log.channels()
+    ranges = [lf.time_range for lf in log.files if lf.time_range is not None]
+    start = min((r[0] for r in ranges), default=None)
+    end = max((r[1] for r in ranges), default=None)
+    frames = next((c.count for c in chans if c.topic == "/source/frame"), 0)
+    chain = []
+    for lf in log.files:
+        ri = lf.run_info
+        chain.append(
+            (str(lf.path), ri.created_by, ri.overlay, ri.replay_of.from_stage if ri.replay_of else "")
+        )
+    return LogInfo(
+        path=str(top.path),
+        size_bytes=top.size,
+        truncated=top.truncated,
+        truncation_note=top.truncation_note,
+        created_by=top.run_info.created_by,
+        pipeline=top.run_info.pipeline,
+        fslam_version=top.run_info.fslam_version,
+        source=dict(top.run_info.source),
+        stages=[(s.name, s.mode.value) for s in top.run_info.stages],
+        chain=chain,
+        channels=[
+            ChannelSummary(
+                c.topic,
+                c.schema_name,
+                c.schema_version,
+                c.count,
+                c.metadata.get("fslam.stage", ""),
+                c.role,
+                str(c.path),
+            )
+            for c in chans
+        ],
+        message_count=sum(c.count for c in chans),
+        frames=frames,
+        duration_s=0.0 if start is None or end is None else (end - start) / 1e9,
+        attachments=sorted(log.attachments()),
+        end_status=top.end.get("status", ""),
+    )

@@ -1,0 +1,80 @@
+"""Rewrite a truncated log (its recorder was killed) as a complete file."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from fslam.log.errors import LogError
+from fslam.log.reader import LogFile
+from fslam.log.runinfo import END_METADATA, RUN_METADATA
+from fslam.log.writer import LogConfig, LogWriter
+
+__all__ = ["RepairResult", "repair_log"]
+
+
+@dataclass(frozen=True)
+class RepairResult:
+    """What ``repair`` recovered."""
+
+    source: Path
+    output: Path
+    messages: int
+    dropped: int
+    last_frame: int | None
+    channels: int
+    attachments: int
+    was_truncated: bool
+    note: str
+
+
+TICK_TOPIC = "/source/frame"
+
+
+def repair_log(path: str | Path, out: str | Path, config: LogConfig | None = None) -> RepairResult:
+    """Copy everything recoverable from ``path`` into a new complete log at ``out``.
+
+    Frames after the last ``/source/frame`` tick were cut short by the crash (the tick is written
+    last in each frame) and are dropped, so every frame of the repaired log is whole and it can be
+    replayed. The input is only read; ``out`` must not exist.
+    """
+    src = LogFile(path)
+    out_path = Path(out)
+    if out_path.resolve() == src.path.resolve():
+        raise LogError(f"{out_path}: repair never writes over its input; choose another output")
+    ticks = [m.sequence for m in src.iter_raw([TICK_TOPIC])]
+    last = max(ticks) if ticks else None
+    writer = LogWriter(out_path, src.run_info, config)
+    n = dropped = 0
+    try:
+        defs = {c.topic: c.to_def() for c in src.channel_infos()}
+        for m in src.iter_raw():
+            if src.truncated and last is not None and m.sequence > last:
+                dropped += 1  # a frame the crash cut short: no tick, so not all of it was written
+                continue
+            writer.write_raw(defs[m.topic], m.log_time, m.sequence, m.data)
+            n += 1
+        for md in src.metadata:
+            if md.name not in (RUN_METADATA, END_METADATA):
+                writer.add_metadata(md.name, md.metadata)
+        attachments = src.attachments()
+        for a in attachments:
+            writer.add_attachment(a.name, a.media_type, a.data, log_time=a.log_time)
+    except BaseException as exc:
+        writer.close({"status": f"error: {exc}"})
+        raise
+    end = dict(src.end)
+    end.update(
+        {
+            "status": end.get("status", "truncated") if not src.truncated else "repaired",
+            "repaired_from": str(src.path),
+            "truncation": src.truncation_note,
+            "recovered_messages": str(n),
+            "dropped_messages": str(dropped),
+            "frames": str(0 if last is None else last + 1),
+        }
+    )
+    writer.close(end)
+    return RepairResult(
+        src.path, out_path, n, dropped, last, len(defs), len(attachments), src.truncated, src.truncation_note
+    )

@@ -1,0 +1,134 @@
+"""Registration of top-level stage messages, deep equality, and small shared value types."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import numpy as np
+
+from fslam.msgs.errors import MessageError
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "CameraIntrinsics",
+    "Mask",
+    "Role",
+    "message",
+    "messages_equal",
+    "schema_name",
+    "schema_version",
+]
+
+T = TypeVar("T")
+
+#: Every registered top-level message type by schema name (``fslam.<ClassName>``).
+MESSAGE_TYPES: dict[str, type] = {}
+
+_VERSIONS: dict[type, int] = {}
+
+
+def message(version: int) -> Callable[[type[T]], type[T]]:
+    """Register a frozen dataclass as a top-level stage message with a schema version.
+
+    Every stage message starts with ``frame`` (the source frame index) and ``stamp_ns`` (the source
+    stamp, which is also the MCAP log time).
+    """
+
+    def wrap(cls: type[T]) -> type[T]:
+        if not dataclasses.is_dataclass(cls):
+            raise MessageError(f"{cls.__name__} must be a dataclass")
+        names = [f.name for f in dataclasses.fields(cls)]
+        if names[:2] != ["frame", "stamp_ns"]:
+            raise MessageError(f"{cls.__name__} must start with the fields 'frame' and 'stamp_ns'")
+        name = f"fslam.{cls.__name__}"
+        if name in MESSAGE_TYPES:
+            raise MessageError(f"message type {name} registered twice")
+        MESSAGE_TYPES[name] = cls
+        _VERSIONS[cls] = version
+        return cls
+
+    return wrap
+
+
+def schema_name(cls: type) -> str:
+    """The schema name of a message type (``fslam.<ClassName>``)."""
+    return f"fslam.{cls.__name__}"
+
+
+def schema_version(cls: type) -> int:
+    """The schema version this fslam writes for a registered message type."""
+    try:
+        return _VERSIONS[cls]
+    except KeyError:
+        raise MessageError(f"{cls.__name__} is not a registered message type") from None
+
+
+def messages_equal(a: Any, b: Any) -> bool:
+    """Deep equality of messages: arrays compare by dtype, shape and bytes; floats bit for bit."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+    if dataclasses.is_dataclass(a):
+        return all(messages_equal(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(messages_equal(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float):
+        return np.float64(a).tobytes() == np.float64(b).tobytes()
+    return bool(a == b)
+
+
+class Role(str, enum.Enum):
+    """Role of a functional-graph node: object, functional carrier, or interaction unit (element)."""
+
+    O = "O"  # noqa: E741
+    C = "C"
+    U = "U"
+
+
+@dataclass(frozen=True, eq=False)
+class CameraIntrinsics:
+    """Pinhole intrinsics in pixels of an image of ``width`` × ``height`` (no distortion)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def K(self) -> np.ndarray:
+        """The 3×3 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True, eq=False)
+class Mask:
+    """A lossless binary mask at full image resolution, bit-packed row-major (``numpy.packbits``)."""
+
+    height: int
+    width: int
+    bits: bytes
+
+    @staticmethod
+    def from_bool(mask: np.ndarray) -> Mask:
+        """Pack an H×W boolean array."""
+        if mask.ndim != 2:
+            raise MessageError(f"a mask must be 2-D, got shape {mask.shape}")
+        return Mask(
+            int(mask.shape[0]), int(mask.shape[1]), np.packbits(mask.astype(bool), axis=None).tobytes()
+        )
+
+    def to_bool(self) -> np.ndarray:
+        """Unpack to an H×W boolean array."""
+        n = self.height * self.width
+        bits = np.unpackbits(np.frombuffer(self.bits, dtype=np.uint8), count=n)
+        return bits.reshape(self.height, self.width).astype(bool)
+
+    def area(self) -> int:
+        """Number of set pixels."""
+        return int(np.unpackbits(np.frombuffer(self.bits, dtype=np.uint8)).sum())

@@ -1,0 +1,42 @@
+"""Optimize-stage messages: optimised keyframe poses and the frame they apply at."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fslam.msgs.base import message
+
+__all__ = ["PoseUpdate"]
+
+
+@message(version=1)
+@dataclass(frozen=True, eq=False)
+class PoseUpdate:
+    """Optimised keyframe poses, applied at a recorded frame.
+
+    Live, the optimiser may finish while later frames arrive; ``apply_at_frame`` records when its
+    result took effect, and replay applies it at the same frame.
+
+    Attributes:
+        apply_at_frame: First frame whose stages see these poses.
+        kf_ids: Keyframe ids, one per pose.
+        T_world_kf: K×4×4 float64 optimised keyframe poses.
+        scale: K float64 Sim3 scales (1 for SE3 backbones).
+        n_loop_factors: Loop factors in the graph.
+        iterations: Optimiser iterations.
+        error_before: Graph error before optimisation.
+        error_after: Graph error after optimisation.
+    """
+
+    frame: int
+    stamp_ns: int
+    apply_at_frame: int
+    kf_ids: tuple[int, ...]
+    T_world_kf: np.ndarray
+    scale: np.ndarray
+    n_loop_factors: int
+    iterations: int
+    error_before: float
+    error_after: float

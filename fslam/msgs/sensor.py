@@ -1,0 +1,43 @@
+"""Source-stage messages: the sensor frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fslam.msgs.base import CameraIntrinsics, message
+
+__all__ = ["Frame"]
+
+
+@message(version=1)
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One sensor frame as a source yields it.
+
+    In the log it is split over Foxglove channels (``/sensor/rgb``, ``/sensor/depth``,
+    ``/sensor/camera_info``, ``/gt/T_world_cam``) so that Foxglove and ``rerun mcap convert`` show it.
+
+    Attributes:
+        rgb: H×W×3 uint8 image in RGB order.
+        depth: H×W uint16 depth (0 = invalid) in units of ``1 / depth_units_per_m`` metres, or None
+            for RGB-only sources.
+        depth_units_per_m: Depth units per metre (1000 for millimetres, 5000 for TUM).
+        camera: Intrinsics of ``rgb`` (and of ``depth``, which is registered to it).
+        T_world_cam_gt: 4×4 float64 ground-truth camera-to-world pose, when the source knows it.
+    """
+
+    frame: int
+    stamp_ns: int
+    rgb: np.ndarray
+    depth: np.ndarray | None
+    depth_units_per_m: float
+    camera: CameraIntrinsics
+    T_world_cam_gt: np.ndarray | None
+
+    def depth_m(self) -> np.ndarray | None:
+        """Depth in metres as float32 (0 where invalid)."""
+        if self.depth is None:
+            return None
+        return self.depth.astype(np.float32) / np.float32(self.depth_units_per_m)

@@ -1,0 +1,148 @@
+"""The Stage and Source protocols and the specs that describe them to the runner.
+
+A stage is a small object with explicit state and a ``step`` that maps this frame's input messages to
+output messages. It reads no clock and no global state; its only randomness is the generator the
+runner seeds for it from the config, and its only external calls go through the cassette.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from fslam.msgs import Frame
+from fslam.pipeline.cassette import Cassette, CassetteResponse
+
+__all__ = [
+    "PipelineSpec",
+    "Source",
+    "SourceEnv",
+    "SourceSpec",
+    "Stage",
+    "StageContext",
+    "StageEnv",
+    "StageSpec",
+]
+
+
+@dataclass
+class StageContext:
+    """What a stage sees for one frame.
+
+    Attributes:
+        frame: Frame index.
+        stamp_ns: Source stamp of the frame.
+        inputs: Messages of this frame from earlier stages, by logical topic (recorded or recomputed).
+        feedback: Messages from later stages delivered at this frame (e.g. ``/optimize/poses`` with
+            ``apply_at_frame`` equal to this frame), by logical topic.
+        rng: The stage's generator (persistent across frames, seeded from the config).
+    """
+
+    frame: int
+    stamp_ns: int
+    inputs: Mapping[str, Any]
+    feedback: Mapping[str, Any]
+    rng: np.random.Generator
+    stage: str
+    _cassette: Cassette
+
+    def call(
+        self, service: str, request: Mapping[str, Any], live: Callable[[], tuple[bytes, str]] | None
+    ) -> CassetteResponse:
+        """Make an external call through the run's cassette (see :class:`~fslam.pipeline.Cassette`)."""
+        return self._cassette.call(
+            stage=self.stage, frame=self.frame, service=service, request=request, live=live
+        )
+
+    def add_secret(self, value: str) -> None:
+        """Register a secret (an API key) so that it is scrubbed from anything logged."""
+        self._cassette.add_secret(value)
+
+
+class Stage(Protocol):
+    """A pipeline stage."""
+
+    def step(self, ctx: StageContext) -> Mapping[str, Any]:
+        """Process one frame; return output messages by logical topic (a subset of the declared ones)."""
+        ...
+
+
+@dataclass(frozen=True)
+class StageEnv:
+    """What a stage factory receives besides its config."""
+
+    seed: int
+    live: bool  # the stage runs while recording (live backends allowed) rather than in a replay
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """A stage as the runner knows it.
+
+    Attributes:
+        name: Stage name (``track``, ``perceive`` ...); also its config section and topic prefix.
+        config_type: Frozen config dataclass of the stage.
+        outputs: Logical output topics and their message types.
+        inputs: Topics of earlier stages it reads (documentation and replay checks).
+        feedback: Topics of later stages it consumes at the frame they apply.
+        factory: Builds the stage from its config.
+        doc: One line on what the stage does.
+    """
+
+    name: str
+    config_type: type
+    outputs: Mapping[str, type]
+    factory: Callable[[Any, StageEnv], Stage]
+    inputs: tuple[str, ...] = ()
+    feedback: tuple[str, ...] = ()
+    doc: str = ""
+
+
+class Source(Protocol):
+    """A sensor source."""
+
+    def frames(self) -> Iterator[Frame]:
+        """Frames in order, with strictly increasing stamps."""
+        ...
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-serialisable description of the source (kind, path, sizes)."""
+        ...
+
+    def attachments(self) -> list[tuple[str, str, bytes]]:
+        """Ground truth and other files to attach to the log: ``(name, media type, data)``."""
+        ...
+
+
+@dataclass(frozen=True)
+class SourceEnv:
+    """What a source factory receives besides its config."""
+
+    seed: int
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """A source kind (``synthetic``, ``tum``, ``camera`` ...)."""
+
+    name: str
+    config_type: type
+    factory: Callable[[Any, SourceEnv], Source]
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class PipelineSpec:
+    """An ordered list of stages after the source."""
+
+    name: str
+    stages: tuple[StageSpec, ...]
+    doc: str = ""
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def stage_names(self) -> list[str]:
+        """Stage names in order."""
+        return [s.name for s in self.stages]

@@ -1,0 +1,1 @@
+"""Pipeline stage wrappers: each adapts an algorithm package to the Stage protocol."""

@@ -1,0 +1,1 @@
+"""Geometric backbones: the CPU RGB-D tracker and the ground-truth backbone with drift."""

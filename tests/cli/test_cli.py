@@ -1,0 +1,75 @@
+"""CLI smoke tests: version, help with examples, info on a log, demo end to end."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+from tests.conftest import CliResult
+
+
+def test_version_and_help(cli: Callable[..., CliResult]) -> None:
+    """--version prints the version; every command's help has an example."""
+    from fslam import __version__
+
+    r = cli("--version")
+    assert r.exit_code == 0 and r.stdout.strip() == f"fslam {__version__}"
+    for cmd in ("record", "replay", "info", "repair", "diff", "view", "demo", "bench", "config"):
+        h = cli(cmd, "--help")
+        assert h.exit_code == 0 and "Example" in h.stdout and "fslam " in h.stdout, cmd
+
+
+def test_info_json(toy_log: Path, cli: Callable[..., CliResult]) -> None:
+    """info --json lists channels with counts, stages with modes and the frame count."""
+    r = cli("info", toy_log, "--json")
+    assert r.exit_code == 0
+    info = json.loads(r.stdout)
+    assert info["frames"] == 40 and not info["truncated"] and info["end_status"] == "complete"
+    assert dict(map(tuple, info["stages"])) == {
+        "source": "live",
+        "alpha": "live",
+        "beta": "live",
+        "gamma": "live",
+    }
+    counts = {c["topic"]: c["count"] for c in info["channels"]}
+    assert counts["/alpha/result"] == 40 and counts["/gamma/correction"] == 5
+    assert "config.toml" in info["attachments"]
+
+
+def test_unknown_source_is_a_clear_error(cli: Callable[..., CliResult], tmp_path: Path) -> None:
+    """record with something that is neither preset nor source kind lists what is known."""
+    r = cli("record", "nonsense", "-o", tmp_path / "x.mcap")
+    assert r.exit_code == 1 and "nonsense" in r.stderr and "builtin" in r.stderr
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_demo_records_replays_diffs_and_views(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
+    """The demo's unchanged replay is identical and its changed replay differs from a later frame on."""
+    from fslam.demo import run_demo
+
+    report = run_demo(tmp_path / "demo")
+    assert report.same.identical
+    assert (
+        not report.changed.identical
+        and report.changed.first_frame is not None
+        and report.changed.first_frame > 0
+    )
+    assert {c.topic for c in report.changed.differing()} <= {"/track/result", "/track/T_world_cam"}
+    assert report.rrd.exists()
+    second = cli("demo", "--out", tmp_path / "demo")
+    assert second.exit_code == 0 and "run-002" in second.stdout
+
+
+def test_config_prints_documented_toml(toy_log: Path, cli: Callable[..., CliResult]) -> None:
+    """fslam config shows every key with its doc; values parse back as TOML equal to the log's config."""
+    import tomllib
+
+    from fslam.log import open_log
+
+    r = cli("config", toy_log)
+    assert r.exit_code == 0, r.stderr
+    assert "# Decision threshold on beta's sum." in r.stdout
+    parsed = tomllib.loads(r.stdout)
+    assert parsed["gamma"]["threshold"] == 1.0
+    assert parsed["source"] == open_log(toy_log).run_info.config["source"]

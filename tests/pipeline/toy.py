@@ -1,0 +1,152 @@
+"""A three-stage test pipeline with state, seeded randomness, a cassette call and feedback.
+
+* ``alpha`` (a tracker stand-in): ground-truth pose plus seeded noise plus the latest correction fed
+  back by ``gamma``; state: the correction and a frame counter.
+* ``beta``: accumulates alpha's travelled distance; asks an external "oracle" through the cassette
+  every frame (the live oracle is a deterministic function, as a recorded service would be).
+* ``gamma``: decides "high"/"low" against a threshold on beta's sum, and every ``every`` frames
+  sends a seeded correction back to alpha, applied ``delay`` frames later.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fslam import msgs
+from fslam.config import setting
+from fslam.pipeline import PipelineSpec, StageContext, StageEnv, StageSpec
+
+PIPELINE_PATH = "tests.pipeline.toy:PIPELINE"
+
+
+@dataclass(frozen=True)
+class AlphaConfig:
+    """alpha."""
+
+    noise_m: float = setting(0.01, "Translation noise per frame (m).")
+
+
+@dataclass(frozen=True)
+class BetaConfig:
+    """beta."""
+
+    prompt: str = setting("describe", "Prompt sent to the oracle.")
+    gain: float = setting(1.0, "Gain on the travelled distance.")
+
+
+@dataclass(frozen=True)
+class GammaConfig:
+    """gamma."""
+
+    threshold: float = setting(1.0, "Decision threshold on beta's sum.")
+    every: int = setting(7, "Send a correction every N frames.")
+    delay: int = setting(2, "Frames until a correction applies.")
+    correction_m: float = setting(0.05, "Correction size σ (m).")
+
+
+def oracle(request: Mapping[str, Any]) -> bytes:
+    """The live external service: a deterministic function of the request."""
+    return hashlib.sha256(json.dumps(request, sort_keys=True).encode()).hexdigest()[:8].encode()
+
+
+class Alpha:
+    def __init__(self, cfg: AlphaConfig, env: StageEnv) -> None:
+        self.cfg = cfg
+        self.offset = np.zeros(3)
+        self.count = 0
+
+    def step(self, ctx: StageContext) -> Mapping[str, Any]:
+        corr = ctx.feedback.get("/gamma/correction")
+        if corr is not None:
+            self.offset = self.offset + corr.T_world_kf[0, :3, 3]
+        frame: msgs.Frame = ctx.inputs["/sensor"]
+        assert frame.T_world_cam_gt is not None
+        T = frame.T_world_cam_gt.copy()
+        T[:3, 3] += self.offset + ctx.rng.normal(0.0, self.cfg.noise_m, 3)
+        self.count += 1
+        res = msgs.TrackingResult(
+            ctx.frame,
+            ctx.stamp_ns,
+            self.count // 5,
+            self.count % 5 == 1,
+            np.eye(4),
+            T,
+            msgs.TrackStatus.OK,
+            0,
+            0,
+            1.0,
+            -1,
+            "",
+        )
+        return {"/alpha/result": res}
+
+
+class Beta:
+    def __init__(self, cfg: BetaConfig, env: StageEnv) -> None:
+        self.cfg = cfg
+        self.prev: np.ndarray | None = None
+        self.total = 0.0
+
+    def step(self, ctx: StageContext) -> Mapping[str, Any]:
+        p = ctx.inputs["/alpha/result"].T_world_cam[:3, 3]
+        if self.prev is not None:
+            self.total += self.cfg.gain * float(np.linalg.norm(p - self.prev))
+        self.prev = p
+        request = {"prompt": self.cfg.prompt, "total": round(self.total, 6)}
+        resp = ctx.call("oracle", request, lambda: (oracle(request), "text/plain"))
+        tags = msgs.Tags(ctx.frame, ctx.stamp_ns, (resp.text(),), (self.total,), "oracle")
+        return {"/beta/tags": tags}
+
+
+class Gamma:
+    def __init__(self, cfg: GammaConfig, env: StageEnv) -> None:
+        self.cfg = cfg
+        self.decisions = 0
+
+    def step(self, ctx: StageContext) -> Mapping[str, Any]:
+        total = ctx.inputs["/beta/tags"].scores[0]
+        label = "high" if total > self.cfg.threshold else "low"
+        self.decisions += label == "high"
+        out: dict[str, Any] = {
+            "/gamma/decision": msgs.Tags(ctx.frame, ctx.stamp_ns, (label,), (float(self.decisions),), "gamma")
+        }
+        if ctx.frame % self.cfg.every == self.cfg.every - 1:
+            T = np.eye(4)[None].copy()
+            T[0, :3, 3] = ctx.rng.normal(0.0, self.cfg.correction_m, 3)
+            out["/gamma/correction"] = msgs.PoseUpdate(
+                ctx.frame, ctx.stamp_ns, ctx.frame + self.cfg.delay, (0,), T, np.ones(1), 0, 1, 0.0, 0.0
+            )
+        return out
+
+
+PIPELINE = PipelineSpec(
+    name=PIPELINE_PATH,
+    stages=(
+        StageSpec(
+            "alpha",
+            AlphaConfig,
+            {"/alpha/result": msgs.TrackingResult},
+            Alpha,
+            inputs=("/sensor",),
+            feedback=("/gamma/correction",),
+        ),
+        StageSpec("beta", BetaConfig, {"/beta/tags": msgs.Tags}, Beta, inputs=("/alpha/result",)),
+        StageSpec(
+            "gamma",
+            GammaConfig,
+            {"/gamma/decision": msgs.Tags, "/gamma/correction": msgs.PoseUpdate},
+            Gamma,
+            inputs=("/beta/tags",),
+        ),
+    ),
+    doc="test pipeline",
+)
+
+#: Small, fast source settings for the toy runs.
+SOURCE_SETTINGS = ("source.frames=40", "source.width=32", "source.height=24")
