@@ -178,12 +178,13 @@ def replay(
     """
     from fslam.pipeline import load_recipe
     from fslam.pipeline import replay as run_replay
+    from fslam.pipeline.config import find_recipe
 
     if output is None:
         err.print("[bold red]error:[/] missing option -o/--output")
         raise typer.Exit(2)
     try:
-        loaded = [load_recipe(p) for p in recipes or []]
+        loaded = [load_recipe(find_recipe(str(p))) for p in recipes or []]
         sets = list(set_ or [])
         if cassette is not None:
             sets.append(f"cassette.mode={json.dumps(cassette)}")

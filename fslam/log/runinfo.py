@@ -61,6 +61,7 @@ class RunInfo:
         pipeline: Pipeline name.
         config: Resolved config as a nested dict (secrets redacted).
         seed: Root seed.
+        seeds: The seed each stage (and the source) derived from it.
         source: Description of the source.
         stages: Stages in order with their mode.
         schema_versions: Schema version per schema name written by this fslam.
@@ -79,6 +80,7 @@ class RunInfo:
     stages: tuple[StageRun, ...]
     schema_versions: Mapping[str, int]
     replay_of: ParentRef | None = None
+    seeds: Mapping[str, int] = field(default_factory=dict)
     overlay: bool = False
     owned_topics: tuple[str, ...] = field(default_factory=tuple)
     format_version: int = FORMAT_VERSION
@@ -96,6 +98,7 @@ class RunInfo:
             "pipeline": self.pipeline,
             "config": dump(self.config),
             "seed": str(self.seed),
+            "seeds": dump(dict(self.seeds)),
             "source": dump(self.source),
             "stages": dump([{"name": s.name, "mode": s.mode.value} for s in self.stages]),
             "schema_versions": dump(dict(self.schema_versions)),
@@ -134,6 +137,7 @@ class RunInfo:
                 pipeline=data.get("pipeline", ""),
                 config=json.loads(data.get("config", "{}")),
                 seed=int(data.get("seed", "0")),
+                seeds={k: int(v) for k, v in json.loads(data.get("seeds", "{}")).items()},
                 source=json.loads(data.get("source", "{}")),
                 stages=tuple(
                     StageRun(s["name"], StageMode(s["mode"])) for s in json.loads(data.get("stages", "[]"))

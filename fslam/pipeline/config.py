@@ -28,9 +28,12 @@ __all__ = [
     "default_config",
     "describe_toml",
     "find_preset",
+    "find_recipe",
     "load_recipe",
     "preset_dirs",
     "preset_names",
+    "recipe_dirs",
+    "recipe_names",
     "resolve_config",
     "run_config_type",
 ]
@@ -131,14 +134,23 @@ def resolve_config(
     return apply_set(cfg, list(sets))
 
 
-def preset_dirs() -> list[Path]:
-    """Where recording presets are searched: ./recorders, then the project's recorders/."""
-    dirs = [Path.cwd() / "recorders", Path(fslam.__file__).resolve().parent.parent / "recorders"]
+def _dirs(name: str) -> list[Path]:
+    cands = [Path.cwd() / name, Path(fslam.__file__).resolve().parent.parent / name]
     out: list[Path] = []
-    for d in dirs:
+    for d in cands:
         if d.is_dir() and d.resolve() not in [o.resolve() for o in out]:
             out.append(d)
     return out
+
+
+def preset_dirs() -> list[Path]:
+    """Where recording presets are searched: ./recorders, then the project's recorders/."""
+    return _dirs("recorders")
+
+
+def recipe_dirs() -> list[Path]:
+    """Where replay recipes are searched by name: ./replays, then the project's replays/."""
+    return _dirs("replays")
 
 
 def preset_names() -> list[str]:
@@ -146,16 +158,36 @@ def preset_names() -> list[str]:
     return sorted({p.stem for d in preset_dirs() for p in d.glob("*.toml")})
 
 
-def find_preset(name: str) -> Path | None:
-    """Path of a preset given by name or path, or None when it is neither."""
+def recipe_names() -> list[str]:
+    """Names of the replay recipes found in :func:`recipe_dirs`."""
+    return sorted({p.stem for d in recipe_dirs() for p in d.glob("*.toml")})
+
+
+def _find(name: str, dirs: list[Path]) -> Path | None:
     p = Path(name)
     if p.suffix == ".toml" and p.exists():
         return p
-    for d in preset_dirs():
+    for d in dirs:
         cand = d / f"{name}.toml"
         if cand.exists():
             return cand
     return None
+
+
+def find_preset(name: str) -> Path | None:
+    """Path of a preset given by name or path, or None when it is neither."""
+    return _find(name, preset_dirs())
+
+
+def find_recipe(name: str) -> Path:
+    """Path of a replay recipe given by path or by name (``replays/<name>.toml``)."""
+    found = _find(name, recipe_dirs())
+    if found is None:
+        if name.endswith(".toml"):
+            raise ConfigError(f"{name}: no such recipe file")
+        known = ", ".join(recipe_names()) or "none"
+        raise ConfigError(f"{name!r} is neither a recipe file nor a recipe in replays/ (known: {known})")
+    return found
 
 
 def describe_toml(cfg: Any) -> str:

@@ -71,6 +71,10 @@ def derive_seed(root: int, name: str) -> int:
     return int(np.random.SeedSequence([root & 0xFFFFFFFF, zlib.crc32(name.encode())]).generate_state(1)[0])
 
 
+def _seeds(pipeline: PipelineSpec, root: int) -> dict[str, int]:
+    return {name: derive_seed(root, name) for name in ["source", *pipeline.stage_names()]}
+
+
 def stage_topics(spec: StageSpec) -> list[str]:
     """Every logical topic a stage writes: its outputs, cassette and timing."""
     return [*spec.outputs, f"/{spec.name}/cassette", f"/{spec.name}/timing"]
@@ -211,6 +215,7 @@ def record(
         pipeline=pipeline_name,
         config=config_to_dict(cfg),
         seed=cfg.run.seed,
+        seeds=_seeds(pipeline, cfg.run.seed),
         source={"kind": source_name, **source.describe()},
         stages=stages,
         schema_versions={n: msgs.schema_version(c) for n, c in sorted(msgs.MESSAGE_TYPES.items())},
@@ -340,6 +345,7 @@ def replay(
         pipeline=info.pipeline,
         config=config_to_dict(cfg),
         seed=cfg.run.seed,
+        seeds=_seeds(pipeline, cfg.run.seed),
         source=dict(info.source),
         stages=stages,
         schema_versions={n: msgs.schema_version(c) for n, c in sorted(msgs.MESSAGE_TYPES.items())},

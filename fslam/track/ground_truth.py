@@ -79,7 +79,13 @@ class GroundTruthBackbone:
     def step(self, T_world_cam_gt: np.ndarray) -> GroundTruthStep:
         """Process the next frame's ground-truth pose."""
         cfg = self.cfg
-        if self._est is None or self._prev_gt is None:
+        exact = not (
+            cfg.drift_rot_rad_per_m
+            or cfg.drift_trans_per_m
+            or cfg.drift_rot_rad_per_frame
+            or cfg.drift_trans_m_per_frame
+        )
+        if self._est is None or self._prev_gt is None or exact:
             est = np.array(T_world_cam_gt, dtype=np.float64)
         else:
             delta = np.linalg.inv(self._prev_gt) @ T_world_cam_gt

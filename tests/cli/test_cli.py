@@ -73,3 +73,26 @@ def test_config_prints_documented_toml(toy_log: Path, cli: Callable[..., CliResu
     parsed = tomllib.loads(r.stdout)
     assert parsed["gamma"]["threshold"] == 1.0
     assert parsed["source"] == open_log(toy_log).run_info.config["source"]
+
+
+def test_replay_recipe_by_name_from_replays(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
+    """`fslam replay LOG demo-exact-poses` finds replays/demo-exact-poses.toml; its [replay] from applies."""
+    import numpy as np
+
+    from fslam.log import open_log
+
+    run = tmp_path / "run.mcap"
+    assert cli("record", "demo", "-o", run, "--frames", "12").exit_code == 0
+    out = tmp_path / "exact.mcap"
+    r = cli("replay", run, "demo-exact-poses", "-o", out)
+    assert r.exit_code == 0, r.stderr
+    log = open_log(out)
+    assert [(s.name, s.mode.value) for s in log.run_info.stages] == [
+        ("source", "from_log"),
+        ("track", "replayed"),
+    ]
+    assert set(log.run_info.seeds) == {"source", "track"}
+    for frame, track in zip(log.read_topic("/sensor"), log.read_topic("/track/result"), strict=True):
+        np.testing.assert_array_equal(track.T_world_cam, frame.T_world_cam_gt)
+    drifted = open_log(run).read_topic("/track/result")[-1].T_world_cam
+    assert not np.array_equal(drifted, log.read_topic("/sensor")[-1].T_world_cam_gt)
