@@ -169,7 +169,7 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
         if origin is tuple and args:
             if len(args) != len(value):
                 raise ConfigError(f"{source}: '{key}' expects {len(args)} values, got {len(value)}")
-            return tuple(_coerce(v, a, key, source) for v, a in zip(args, value, strict=True))
+            return tuple(_coerce(v, a, key, source) for v, a in zip(value, args, strict=True))
         return tuple(value)
     if origin is dict:
         if not isinstance(value, Mapping):

@@ -20,7 +20,7 @@ __all__ = ["DEFAULT_IGNORE", "ChannelDiff", "ChannelStatus", "DiffResult", "diff
 DEFAULT_IGNORE: tuple[str, ...] = ("/*/timing",)
 
 
-class ChannelStatus(str, enum.Enum):
+class ChannelStatus(enum.StrEnum):
     """Outcome for one channel."""
 
     IDENTICAL = "identical"

@@ -46,14 +46,14 @@ META_PART = "fslam.part"
 META_LANE = "fslam.lane"
 
 
-class Lane(str, enum.Enum):
+class Lane(enum.StrEnum):
     """Chunk lane of a channel."""
 
     SMALL = "small"
     BULK = "bulk"
 
 
-class ImageFormat(str, enum.Enum):
+class ImageFormat(enum.StrEnum):
     """How RGB images are stored on ``/sensor/rgb``."""
 
     PNG = "png"  # foxglove.CompressedImage, lossless

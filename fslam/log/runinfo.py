@@ -20,7 +20,7 @@ END_METADATA = "fslam.end"
 PROFILE = "fslam"
 
 
-class StageMode(str, enum.Enum):
+class StageMode(enum.StrEnum):
     """How a stage's outputs came into a log."""
 
     LIVE = "live"  # computed while recording

@@ -61,7 +61,7 @@ MAGIC = struct.pack("<8B", 137, 77, 67, 65, 80, 48, 13, 10)
 LIBRARY = f"fslam/{__version__}"
 
 
-class Compression(str, enum.Enum):
+class Compression(enum.StrEnum):
     """Chunk compression."""
 
     NONE = "none"

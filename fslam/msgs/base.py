@@ -82,7 +82,7 @@ def messages_equal(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
-class Role(str, enum.Enum):
+class Role(enum.StrEnum):
     """Role of a functional-graph node: object, functional carrier, or interaction unit (element)."""
 
     O = "O"  # noqa: E741

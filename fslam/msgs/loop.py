@@ -12,7 +12,7 @@ from fslam.msgs.base import message
 __all__ = ["CandidateStream", "LoopCandidate", "LoopCandidates", "Verification", "VerificationResult"]
 
 
-class CandidateStream(str, enum.Enum):
+class CandidateStream(enum.StrEnum):
     """Which retrieval stream proposed a loop candidate."""
 
     VISUAL = "visual"

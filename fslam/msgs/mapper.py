@@ -24,7 +24,7 @@ __all__ = [
 ]
 
 
-class AssociationOutcome(str, enum.Enum):
+class AssociationOutcome(enum.StrEnum):
     """What happened to one observation in association."""
 
     MATCHED = "matched"
@@ -81,7 +81,7 @@ class AssociationSet:
     decisions: tuple[AssociationDecision, ...]
 
 
-class GraphOp(str, enum.Enum):
+class GraphOp(enum.StrEnum):
     """Kind of change to a node or edge."""
 
     ADD = "add"
@@ -90,7 +90,7 @@ class GraphOp(str, enum.Enum):
     MERGE = "merge"
 
 
-class EdgeStatus(str, enum.Enum):
+class EdgeStatus(enum.StrEnum):
     """Life-cycle state of an edge."""
 
     TENTATIVE = "tentative"

@@ -38,7 +38,7 @@ class Tags:
     tagger: str
 
 
-class LlmCallKind(str, enum.Enum):
+class LlmCallKind(enum.StrEnum):
     """The three LLM prompts of the reference (pipeline.md §8)."""
 
     SCENE_CLASSIFY = "scene_classify"
@@ -78,7 +78,7 @@ class LlmExchange:
     attempts: int
 
 
-class EdgeType(str, enum.Enum):
+class EdgeType(enum.StrEnum):
     """Functional edge types."""
 
     OC = "O-C"
@@ -87,7 +87,7 @@ class EdgeType(str, enum.Enum):
     REMOTE = "remote"
 
 
-class RelationStatus(str, enum.Enum):
+class RelationStatus(enum.StrEnum):
     """Per-child decision of the 2D relation rules (mapper.md §2)."""
 
     NONE = "none"

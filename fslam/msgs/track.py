@@ -12,7 +12,7 @@ from fslam.msgs.base import CameraIntrinsics, message
 __all__ = ["KeyframeFeatures", "PointMap", "PointMapSource", "TrackStatus", "TrackingResult"]
 
 
-class TrackStatus(str, enum.Enum):
+class TrackStatus(enum.StrEnum):
     """Outcome of tracking one frame."""
 
     INIT = "init"
@@ -55,7 +55,7 @@ class TrackingResult:
     note: str
 
 
-class PointMapSource(str, enum.Enum):
+class PointMapSource(enum.StrEnum):
     """Where a pointmap's points come from."""
 
     DEPTH = "depth"  # back-projection of /sensor/depth with the camera intrinsics (no data stored)

@@ -32,7 +32,7 @@ __all__ = ["Cassette", "CassetteConfig", "CassetteMode", "CassetteResponse", "ca
 REDACTED = "<redacted>"
 
 
-class CassetteMode(str, enum.Enum):
+class CassetteMode(enum.StrEnum):
     """How external calls are served."""
 
     AUTO = "auto"  # record for `fslam record`, replay for `fslam replay`

@@ -80,3 +80,17 @@ def test_secrets_are_redacted_in_dicts() -> None:
     cfg = apply_set(Outer(), ['inner.token="sk-123"'])
     assert config_to_dict(cfg)["inner"]["token"] == "<redacted>"
     assert config_to_dict(cfg, redact_secrets=False)["inner"]["token"] == "sk-123"
+
+
+def test_fixed_length_tuples_coerce_element_wise() -> None:
+    """A tuple[float, float, float] field takes a 3-list (ints become floats) and refuses other lengths."""
+
+    @dataclass(frozen=True)
+    class Box:
+        """box."""
+
+        size_m: tuple[float, float, float] = setting((1.0, 1.0, 1.0), "Size (m).")
+
+    assert apply_set(Box(), ["size_m=[2, 3.5, 4]"]).size_m == (2.0, 3.5, 4.0)
+    with pytest.raises(ConfigError, match="expects 3 values"):
+        apply_set(Box(), ["size_m=[1, 2]"])

@@ -1,0 +1,138 @@
+"""Ready-made synthetic worlds: the kitchen demo, a repetitive kitchen, one per scene type, and a tiny one."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from fslam.config import setting
+from fslam.sources.synthetic.errors import SyntheticError
+from fslam.sources.synthetic.generator import SceneConfig
+from fslam.sources.synthetic.render import RenderConfig
+from fslam.sources.synthetic.trajectory import RevisitView, TrajectoryConfig
+from fslam.sources.synthetic.vocab import SceneType
+
+__all__ = [
+    "PRESETS",
+    "SyntheticConfig",
+    "bathroom",
+    "bedroom",
+    "kitchen",
+    "livingroom",
+    "preset",
+    "repetitive",
+    "tiny",
+]
+
+
+@dataclass(frozen=True)
+class SyntheticConfig:
+    """Everything that defines a synthetic sequence: the room, the camera path, the sensor and the seed."""
+
+    scene: SceneConfig = setting(SceneConfig(), "The room.")
+    trajectory: TrajectoryConfig = setting(TrajectoryConfig(), "The camera path.")
+    render: RenderConfig = setting(RenderConfig(), "Image size, intrinsics and sensor model.")
+    seed: int = setting(0, "Seed of the scene, the trajectory and the per-frame sensor noise.")
+
+
+def kitchen() -> SyntheticConfig:
+    """The demo: a 4.8 × 3.8 m kitchen, 640×480, 600 frames (20 s) with two revisits."""
+    return SyntheticConfig(
+        scene=SceneConfig(scene_type=SceneType.KITCHEN, room_size_m=(4.8, 3.8, 2.6)),
+        trajectory=TrajectoryConfig(num_frames=600, revisits=2),
+        render=RenderConfig(),
+        seed=0,
+    )
+
+
+def repetitive() -> SyntheticConfig:
+    """Identical cabinets on two opposite walls, plain walls, and a revisit from another viewpoint.
+
+    The start of the run is revisited from a different side and height, and the opposite run of
+    identical cabinets looks like it, so appearance-based retrieval is likely to miss the true loop
+    (and may propose false ones) while the functional topology of the place still matches.
+    """
+    return SyntheticConfig(
+        scene=SceneConfig(
+            scene_type=SceneType.KITCHEN,
+            room_size_m=(5.4, 4.2, 2.6),
+            identical_cabinets=True,
+            opposite_run=True,
+            texture_poor_walls=True,
+            pictures=0,
+            clutter=0.0,
+            knob_fraction=0.0,
+        ),
+        trajectory=TrajectoryConfig(num_frames=700, revisits=3, revisit_view=RevisitView.DIFFERENT),
+        render=RenderConfig(),
+        seed=1,
+    )
+
+
+def bathroom() -> SyntheticConfig:
+    """A 3.0 × 2.6 m bathroom: vanity with sink, mirror cabinet, toilet, bathtub."""
+    return SyntheticConfig(
+        scene=SceneConfig(scene_type=SceneType.BATHROOM, room_size_m=(3.0, 2.6, 2.5), pictures=1),
+        trajectory=TrajectoryConfig(
+            num_frames=400, view_distance_m=1.2, min_view_distance_m=0.6, wall_margin_m=0.3
+        ),
+        render=RenderConfig(),
+        seed=0,
+    )
+
+
+def livingroom() -> SyntheticConfig:
+    """A 5.0 × 4.2 m living room: TV with remote, sofa, sideboard, window, floor lamp."""
+    return SyntheticConfig(
+        scene=SceneConfig(scene_type=SceneType.LIVINGROOM, room_size_m=(5.0, 4.2, 2.6)),
+        trajectory=TrajectoryConfig(num_frames=500),
+        render=RenderConfig(),
+        seed=0,
+    )
+
+
+def bedroom() -> SyntheticConfig:
+    """A 4.4 × 4.0 m bedroom: bed, nightstands with lamps, wardrobe, dresser, window."""
+    return SyntheticConfig(
+        scene=SceneConfig(scene_type=SceneType.BEDROOM, room_size_m=(4.4, 4.0, 2.6)),
+        trajectory=TrajectoryConfig(num_frames=500),
+        render=RenderConfig(),
+        seed=0,
+    )
+
+
+def tiny() -> SyntheticConfig:
+    """A fast world for tests: the smallest bathroom, 160×120, 24 frames."""
+    return SyntheticConfig(
+        scene=SceneConfig(
+            scene_type=SceneType.BATHROOM, room_size_m=(2.6, 2.4, 2.3), pictures=0, clutter=0.0
+        ),
+        trajectory=TrajectoryConfig(
+            num_frames=24, revisits=1, view_distance_m=0.9, min_view_distance_m=0.5, wall_margin_m=0.3
+        ),
+        render=RenderConfig(width=160, height=120, texture_size=64, texture_levels=3),
+        seed=0,
+    )
+
+
+#: Preset name → function returning its config.
+PRESETS: dict[str, Callable[[], SyntheticConfig]] = {
+    "kitchen": kitchen,
+    "repetitive": repetitive,
+    "bathroom": bathroom,
+    "livingroom": livingroom,
+    "bedroom": bedroom,
+    "tiny": tiny,
+}
+
+
+def preset(name: str) -> SyntheticConfig:
+    """The config of a named preset.
+
+    Raises:
+        SyntheticError: Unknown name (the message lists the known ones).
+    """
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise SyntheticError(f"unknown synthetic preset {name!r}; known: {sorted(PRESETS)}") from None
