@@ -289,8 +289,9 @@ def _busy(ms: float, kind: str) -> None:
 
 
 def _overhead(
-    tmp: Path, frames: list[msgs.Frame], cfg: LogConfig, work_ms: float, kind: str
+    tmp: Path, frames: list[msgs.Frame], cfg: LogConfig, work_ms: float, kind: str, repeats: int
 ) -> dict[str, float]:
+    """Per-frame wall time of a stage loop without and with recording, interleaved A/B, medians."""
     rng = np.random.default_rng(0)
     per_frame = [stage_messages(f.frame, f.stamp_ns, rng) for f in frames]
 
@@ -307,12 +308,17 @@ def _overhead(
             writer.close()
         return (time.perf_counter() - t0) / len(frames) * 1000.0
 
-    base = loop(None)
-    with_log = loop(LogWriter(tmp / f"overhead-{kind}.mcap", _INFO, cfg))
+    base, with_log = [], []
+    for r in range(repeats):
+        base.append(loop(None))
+        with_log.append(loop(LogWriter(tmp / f"overhead-{kind}-{r}.mcap", _INFO, cfg)))
+        (tmp / f"overhead-{kind}-{r}.mcap").unlink()
+    b, w = statistics.median(base), statistics.median(with_log)
     return {
-        "work_ms_per_frame": base,
-        "with_log_ms_per_frame": with_log,
-        "overhead_ms_per_frame": with_log - base,
+        "work_ms_per_frame": b,
+        "with_log_ms_per_frame": w,
+        "overhead_ms_per_frame": w - b,
+        "repeats": repeats,
     }
 
 
@@ -349,7 +355,9 @@ def run(out_dir: Path, *, quick: bool = False, say: Callable[[str], None] = lamb
                     f"write {comp.value}/{fmt.value}: {row['write_fps']:.1f} frames/s, read {row['read_payload_mb_s']:.0f} MB/s"
                 )
         cfg = LogConfig()
-        results["overhead"] = {kind: _overhead(tmp, frames, cfg, 33.0, kind) for kind in ("cpu", "wait")}
+        results["overhead"] = {
+            kind: _overhead(tmp, frames, cfg, 33.0, kind, 2 if quick else 5) for kind in ("cpu", "wait")
+        }
         for kind, o in results["overhead"].items():
             say(f"overhead ({kind}): {o['overhead_ms_per_frame']:.2f} ms/frame")
         # Small-channel replay: a file with only the stage messages vs one that also holds the images.
@@ -393,7 +401,8 @@ def _markdown(r: dict[str, Any]) -> str:
         "## Recording overhead on the stage thread (default settings: zstd, raw rgb)",
         "",
         "A stand-in stage spends 33 ms per frame, either computing on one core with numpy (`cpu`) or waiting "
-        "(`wait`, like a GPU kernel or an HTTP call); the same loop then also records every frame. The "
+        "(`wait`, like a GPU kernel or an HTTP call); the same loop then also records every frame. Runs "
+        "alternate without / with recording and the medians are shown. The "
         "write calls themselves only enqueue (stage-thread column above); encoding and compression run on "
         "the writer thread.",
         "",

@@ -97,7 +97,14 @@ class Codec(Protocol):
 
 
 _BULK_TYPES: frozenset[type] = frozenset(
-    {msgs.PointMap, msgs.KeyframeFeatures, msgs.DetectionSet, msgs.ObservationSet}
+    {
+        msgs.PointMap,
+        msgs.KeyframeFeatures,
+        msgs.DetectionSet,
+        msgs.ObservationSet,
+        msgs.GroundTruthMasks,
+        msgs.CassetteRecord,  # segmenter and backbone responses carry masks and tensors
+    }
 )
 
 

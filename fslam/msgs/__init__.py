@@ -43,7 +43,7 @@ from fslam.msgs.perceive import (
     Tags,
 )
 from fslam.msgs.runtime import CassetteEntry, CassetteRecord, FrameTick, StageTiming
-from fslam.msgs.sensor import Frame
+from fslam.msgs.sensor import Frame, GroundTruthMasks
 from fslam.msgs.track import (
     KeyframeFeatures,
     PointMap,
@@ -73,6 +73,7 @@ __all__ = [
     "GraphOp",
     "GraphSnapshot",
     "GraphUpdate",
+    "GroundTruthMasks",
     "KeyframeFeatures",
     "LlmCallKind",
     "LlmExchange",

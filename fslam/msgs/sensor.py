@@ -8,7 +8,7 @@ import numpy as np
 
 from fslam.msgs.base import CameraIntrinsics, message
 
-__all__ = ["Frame"]
+__all__ = ["Frame", "GroundTruthMasks"]
 
 
 @message(version=1)
@@ -41,3 +41,22 @@ class Frame:
         if self.depth is None:
             return None
         return self.depth.astype(np.float32) / np.float32(self.depth_units_per_m)
+
+
+@message(version=1)
+@dataclass(frozen=True, eq=False)
+class GroundTruthMasks:
+    """Ground-truth instance and role masks of a frame (synthetic sources; on ``/gt/masks``).
+
+    Only simulated perception back ends read them (as an external service would see the image); the
+    mapper and everything after it never do.
+
+    Attributes:
+        instance: H×W int32 ground-truth node id per pixel (0 = background).
+        role: H×W uint8 role code per pixel (0 background, 1 O, 2 C, 3 U).
+    """
+
+    frame: int
+    stamp_ns: int
+    instance: np.ndarray
+    role: np.ndarray

@@ -25,6 +25,7 @@ _PIPELINES: dict[str, str] = {
 }
 _SOURCES: dict[str, str] = {
     "builtin": "fslam.pipeline.sources:BUILTIN",
+    "synthetic": "fslam.pipeline.sources:SYNTHETIC",
 }
 _LOADED: dict[str, object] = {}
 

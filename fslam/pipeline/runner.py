@@ -9,6 +9,7 @@ as an overlay (the recomputed topics plus a reference to the parent with its con
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 import zlib
@@ -202,7 +203,12 @@ def record(
     """
     pipeline = get_pipeline(pipeline_name)
     source_spec = get_source(source_name)
-    cfg = resolve_config(default_config(pipeline, source_spec), recipes, sets)
+    default = default_config(pipeline, source_spec)
+    cfg = resolve_config(default, recipes, sets)
+    if source_spec.expand is not None:
+        cfg = resolve_config(
+            dataclasses.replace(default, source=source_spec.expand(cfg.source)), recipes, sets
+        )
     mode = cfg.cassette.mode
     mode = CassetteMode.RECORD if mode is CassetteMode.AUTO else mode
     source = source_spec.factory(cfg.source, SourceEnv(seed=derive_seed(cfg.run.seed, "source")))
@@ -220,7 +226,8 @@ def record(
         stages=stages,
         schema_versions={n: msgs.schema_version(c) for n, c in sorted(msgs.MESSAGE_TYPES.items())},
         owned_topics=tuple(
-            [SENSOR_TOPIC, FRAME_TOPIC] + [t for s in pipeline.stages for t in stage_topics(s)]
+            [SENSOR_TOPIC, FRAME_TOPIC, *source_spec.outputs]
+            + [t for s in pipeline.stages for t in stage_topics(s)]
         ),
     )
     writer = LogWriter(out, info, cfg.log)
@@ -235,9 +242,10 @@ def record(
         engine = _Engine(pipeline, cfg, pipeline.stages, cassette, writer, live=True)
         total = _total(source, cfg.run.max_frames)
         last_stamp: int | None = None
-        for frame_msg in source.frames():
+        for item in source.frames():
             if cfg.run.max_frames and n >= cfg.run.max_frames:
                 break
+            frame_msg, extras = item if isinstance(item, tuple) else (item, {})
             if frame_msg.frame != n:
                 raise PipelineError(f"source: frame {frame_msg.frame} arrived where frame {n} was expected")
             if last_stamp is not None and frame_msg.stamp_ns <= last_stamp:
@@ -246,7 +254,16 @@ def record(
                 )
             last_stamp = frame_msg.stamp_ns
             writer.write(SENSOR_TOPIC, frame_msg, stage="source")
-            engine.step(n, frame_msg.stamp_ns, {SENSOR_TOPIC: frame_msg})
+            available = {SENSOR_TOPIC: frame_msg}
+            for topic, extra in extras.items():
+                want = source_spec.outputs.get(topic)
+                if want is None or type(extra) is not want or extra.frame != n:
+                    raise PipelineError(
+                        f"source {source_name}: frame {n} has an undeclared or wrong {topic} output"
+                    )
+                writer.write(topic, extra, stage="source")
+                available[topic] = extra
+            engine.step(n, frame_msg.stamp_ns, available)
             # The tick goes last: a recovered tick means every message of its frame was written.
             writer.write(FRAME_TOPIC, msgs.FrameTick(n, frame_msg.stamp_ns), stage="source")
             writer.end_frame(n)
@@ -356,7 +373,7 @@ def replay(
     entries = [e for s in rerun for rec in parent.read_topic(f"/{s.name}/cassette") for e in rec.entries]
     cassette = Cassette(mode, entries, secrets=_secrets_of(cfg))
     read_topics = {FRAME_TOPIC}
-    kept_outputs = {SENSOR_TOPIC, *[t for s in kept for t in s.outputs]}
+    kept_outputs = {SENSOR_TOPIC, *source_spec.outputs, *[t for s in kept for t in s.outputs]}
     for s in rerun:
         read_topics |= (set(s.inputs) if s.inputs else kept_outputs) & kept_outputs
     writer = LogWriter(out_path, run_info, cfg.log)

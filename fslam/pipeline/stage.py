@@ -104,8 +104,12 @@ class StageSpec:
 class Source(Protocol):
     """A sensor source."""
 
-    def frames(self) -> Iterator[Frame]:
-        """Frames in order, with strictly increasing stamps."""
+    def frames(self) -> Iterator[Frame | tuple[Frame, Mapping[str, Any]]]:
+        """Frames in order, with strictly increasing stamps.
+
+        A source with more per-frame outputs (ground-truth masks) yields ``(frame, {topic: message})``
+        for the topics its spec declares in ``outputs``.
+        """
         ...
 
     def describe(self) -> dict[str, Any]:
@@ -126,12 +130,24 @@ class SourceEnv:
 
 @dataclass(frozen=True)
 class SourceSpec:
-    """A source kind (``synthetic``, ``tum``, ``camera`` ...)."""
+    """A source kind (``synthetic``, ``tum``, ``camera`` ...).
+
+    Attributes:
+        name: Source kind.
+        config_type: Frozen config dataclass (the ``source`` section).
+        factory: Builds the source from its config.
+        doc: One line on the source.
+        outputs: Per-frame topics besides ``/sensor`` and their message types.
+        expand: Maps a config naming a preset (e.g. ``source.preset = "kitchen"``) to the full base
+            config of that preset, onto which recipes and ``--set`` are applied again.
+    """
 
     name: str
     config_type: type
     factory: Callable[[Any, SourceEnv], Source]
     doc: str = ""
+    outputs: Mapping[str, type] = field(default_factory=dict)
+    expand: Callable[[Any], Any] | None = None
 
 
 @dataclass(frozen=True)

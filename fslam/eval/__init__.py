@@ -1,0 +1,29 @@
+"""Evaluation: absolute trajectory error (ATE)."""
+
+from __future__ import annotations
+
+from fslam.eval.ate import (
+    AlignMode,
+    AteConfig,
+    AteError,
+    AteResult,
+    Trajectory,
+    associate,
+    compute_ate,
+    m_to_mm,
+    read_tum_trajectory,
+    write_tum_trajectory,
+)
+
+__all__ = [
+    "AlignMode",
+    "AteConfig",
+    "AteError",
+    "AteResult",
+    "Trajectory",
+    "associate",
+    "compute_ate",
+    "m_to_mm",
+    "read_tum_trajectory",
+    "write_tum_trajectory",
+]
