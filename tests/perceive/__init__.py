@@ -1,0 +1,1 @@
+"""Tests of the perceive stage's LLM front end."""

@@ -1,0 +1,56 @@
+"""Shared helpers: a sleep recorder, configs for the local server, in-process clients, tag sequences."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+from fslam.perceive import LlmClient, LlmConfig, LlmReasoner, SceneConfig, SimulatedLlm, SimulatedLlmServer
+
+#: The API key used in the tests (a made-up value that must never be recorded).
+KEY = "sk-fslam-test-7f3a9c1e5b2d4f60aa"
+
+KITCHEN = ("stove", "oven", "kettle", "cupboard", "wall")
+KITCHEN_2 = ("refrigerator", "stove", "light switch", "handle", "floor")
+KITCHEN_3 = ("kettle", "electric outlet", "jar", "cap", "kitchen sink", "light-switch")
+BATHROOM = ("toilet", "shower", "bathtub", "towel")
+MIXED = ("stove", "oven", "toilet", "bathtub")
+
+
+class Sleeps(list[float]):
+    """Records the sleeps a client asks for instead of sleeping."""
+
+    def __call__(self, seconds: float) -> None:
+        self.append(seconds)
+
+
+def http_config(server: SimulatedLlmServer, **changes: Any) -> LlmConfig:
+    """A config pointing at the local server (short timeout; other fields as given)."""
+    return replace(LlmConfig(base_url=server.url, timeout_s=5.0), **changes)
+
+
+def sim_config(**changes: Any) -> LlmConfig:
+    """A config for the in-process simulated LLM (no socket, no key)."""
+    return replace(LlmConfig(base_url="sim://local", require_api_key=False), **changes)
+
+
+def sim_client(cfg: LlmConfig | None = None, llm: SimulatedLlm | None = None) -> LlmClient:
+    """A client whose transport is the in-process simulated LLM."""
+    sim = llm or SimulatedLlm()
+    return LlmClient(cfg or sim_config(), transport=sim.transport, sleep=Sleeps(), environ={})
+
+
+def scene_cfg(**changes: Any) -> SceneConfig:
+    """A scene config with changes."""
+    return replace(SceneConfig(), **changes)
+
+
+def a_request(kind: str = "atlas", scene: str = "kitchen", tags: Sequence[str] = KITCHEN) -> dict[str, Any]:
+    """A cassette request of one kind, built by the reasoner."""
+    r = LlmReasoner(LlmConfig())
+    if kind == "atlas":
+        return r.atlas_request(scene)
+    if kind == "scene":
+        return r.scene_request(tags)
+    return r.incremental_request(tags, ("ceiling light",), scene)
