@@ -90,7 +90,9 @@ def _resolve_recording(spec: str) -> tuple[str, str, list[Any]]:
             raise ConfigError(f"{preset}: a recording preset needs [preset] pipeline and source")
         return str(pipeline), str(source), [recipe]
     if spec in source_names():
-        return "demo", spec, []
+        from fslam.pipeline import get_source
+
+        return get_source(spec).default_pipeline, spec, []
     known = ", ".join(preset_names() + source_names())
     raise ConfigError(f"{spec!r} is neither a preset (recorders/*.toml) nor a source kind; known: {known}")
 

@@ -23,11 +23,12 @@ DEMO_SETTINGS: tuple[str, ...] = (
     "source.frames=90",
     "source.width=320",
     "source.height=240",
-    "track.drift_rot_rad_per_m=0.02",
-    "track.drift_trans_per_m=0.02",
+    'track.backbone="ground_truth"',
+    "track.ground_truth.drift_rot_rad_per_m=0.02",
+    "track.ground_truth.drift_trans_per_m=0.02",
 )
 #: The stage change the demo replays with.
-DEMO_CHANGE = "track.drift_trans_per_m=0.05"
+DEMO_CHANGE = "track.ground_truth.drift_trans_per_m=0.05"
 
 
 @dataclass(frozen=True)

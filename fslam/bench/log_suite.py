@@ -65,10 +65,25 @@ def stage_messages(
         (
             "/track/result",
             msgs.TrackingResult(
-                i, stamp, i // 5, i % 5 == 0, T, T, msgs.TrackStatus.OK, 800, 600, 0.7, -1, ""
+                i,
+                stamp,
+                i // 5,
+                i // 5 if i % 5 == 0 else -1,
+                i % 5 == 0,
+                T,
+                T,
+                msgs.TrackStatus.OK,
+                800,
+                600,
+                0.7,
+                -1,
+                "",
             ),
         ),
-        ("/track/pointmap", msgs.PointMap(i, stamp, msgs.PointMapSource.DEPTH, None, None, 0.1, 10.0)),
+        (
+            "/track/pointmap",
+            msgs.PointMap(i, stamp, msgs.PointMapSource.DEPTH, None, None, 0.1, 10.0, 0.003, 0.002, 1.0),
+        ),
     ]
     if i % 5 == 0:
         cam = msgs.CameraIntrinsics(w, h, 525.0, 525.0, 319.5, 239.5)
@@ -165,7 +180,8 @@ def stage_messages(
         )
         out.append(("/loop/candidates", msgs.LoopCandidates(i, stamp, i // 5, cands)))
         ver = tuple(
-            msgs.Verification(i // 5, j, False, 40, 5, 0.12, np.eye(4), "few inliers") for j in range(3)
+            msgs.Verification(i // 5, j, False, 40, 5, 0.12, np.eye(4), "low_inliers", "5 inliers < 40")
+            for j in range(3)
         )
         out.append(("/loop/verification", msgs.VerificationResult(i, stamp, i // 5, ver)))
         k = i // 5 + 1
@@ -179,7 +195,9 @@ def stage_messages(
                     tuple(range(k)),
                     np.tile(np.eye(4), (k, 1, 1)),
                     np.ones(k),
-                    0,
+                    1,
+                    np.array([[k - 1, 0]], dtype=np.int64),
+                    np.ones(1),
                     4,
                     1.0,
                     0.5,

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import operator
+import types
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -17,6 +20,8 @@ __all__ = [
     "CameraIntrinsics",
     "Mask",
     "Role",
+    "Value",
+    "freeze_arrays",
     "message",
     "messages_equal",
     "schema_name",
@@ -29,6 +34,78 @@ T = TypeVar("T")
 MESSAGE_TYPES: dict[str, type] = {}
 
 _VERSIONS: dict[type, int] = {}
+
+
+_PLANS: dict[type, tuple[tuple[str, str, Any], ...]] = {}
+
+
+def _plan(cls: type) -> tuple[tuple[str, str, Any], ...]:
+    plan = _PLANS.get(cls)
+    if plan is None:
+        out = []
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            tp = hints[f.name]
+            if typing.get_origin(tp) in (typing.Union, types.UnionType):
+                args = [a for a in typing.get_args(tp) if a is not type(None)]
+                tp = args[0] if len(args) == 1 else tp
+            if typing.get_origin(tp) is tuple:
+                out.append((f.name, "tuple", typing.get_args(tp)[0]))
+            elif tp in (int, float, bool):
+                out.append((f.name, "scalar", tp))
+        plan = _PLANS[cls] = tuple(out)
+    return plan
+
+
+def _scalar(v: Any, tp: Any) -> Any:
+    if v is None or type(v) is tp:
+        return v
+    if tp is float and isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool):
+        return float(v)
+    if tp is int and isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+        return operator.index(v)
+    if tp is bool and isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    return v  # a wrong type: the codec names it
+
+
+class Value:
+    """Base of every message dataclass: numpy scalars become Python scalars and lists become tuples.
+
+    A live stage output then equals what a replay decodes from the log, down to the Python types
+    downstream arithmetic sees (numpy 2 promotes ``float32_array * np.float64`` to float64, but keeps
+    float32 with a Python float).
+    """
+
+    def __post_init__(self) -> None:
+        for name, kind, tp in _plan(type(self)):
+            v = getattr(self, name)
+            if kind == "scalar":
+                nv = _scalar(v, tp)
+            elif isinstance(v, (tuple, list)):
+                items = tuple(_scalar(x, tp) for x in v) if tp in (int, float, bool) else tuple(v)
+                nv = v if type(v) is tuple and all(a is b for a, b in zip(items, v, strict=True)) else items
+            else:
+                nv = v
+            if nv is not v:
+                object.__setattr__(self, name, nv)
+
+
+def freeze_arrays(obj: Any) -> None:
+    """Make every numpy array inside a message read-only (decoded messages are read-only too)."""
+    if isinstance(obj, np.ndarray):
+        obj.flags.writeable = False
+    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if isinstance(v, np.ndarray):
+                v.flags.writeable = False
+            elif isinstance(v, tuple) or (dataclasses.is_dataclass(v) and not isinstance(v, type)):
+                freeze_arrays(v)
+    elif isinstance(obj, tuple):
+        for v in obj:
+            if isinstance(v, (np.ndarray, tuple)) or dataclasses.is_dataclass(v):
+                freeze_arrays(v)
 
 
 def message(version: int) -> Callable[[type[T]], type[T]]:
@@ -91,7 +168,7 @@ class Role(enum.StrEnum):
 
 
 @dataclass(frozen=True, eq=False)
-class CameraIntrinsics:
+class CameraIntrinsics(Value):
     """Pinhole intrinsics in pixels of an image of ``width`` × ``height`` (no distortion)."""
 
     width: int
@@ -107,7 +184,7 @@ class CameraIntrinsics:
 
 
 @dataclass(frozen=True, eq=False)
-class Mask:
+class Mask(Value):
     """A lossless binary mask at full image resolution, bit-packed row-major (``numpy.packbits``)."""
 
     height: int

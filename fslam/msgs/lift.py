@@ -6,14 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fslam.msgs.base import Role, message
+from fslam.msgs.base import Role, Value, message
 from fslam.msgs.perceive import EdgeType
 
 __all__ = ["NodeObservation", "ObservationSet", "RelationEvidence"]
 
 
 @dataclass(frozen=True, eq=False)
-class NodeObservation:
+class NodeObservation(Value):
     """One detection lifted to 3D support in the camera frame of its frame.
 
     Attributes:
@@ -46,7 +46,7 @@ class NodeObservation:
 
 
 @dataclass(frozen=True, eq=False)
-class RelationEvidence:
+class RelationEvidence(Value):
     """Detection-level relation evidence (n_parent ← n_child, η), paper Eq. 1.
 
     Attributes:
@@ -72,7 +72,7 @@ class RelationEvidence:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class ObservationSet:
+class ObservationSet(Value):
     """The frame's functional observation Z_t = (N_t, B_t).
 
     Attributes:

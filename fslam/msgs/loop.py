@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fslam.msgs.base import message
+from fslam.msgs.base import Value, message
 
 __all__ = ["CandidateStream", "LoopCandidate", "LoopCandidates", "Verification", "VerificationResult"]
 
@@ -22,7 +22,7 @@ class CandidateStream(enum.StrEnum):
 
 
 @dataclass(frozen=True, eq=False)
-class LoopCandidate:
+class LoopCandidate(Value):
     """One candidate keyframe for the query keyframe.
 
     Attributes:
@@ -44,7 +44,7 @@ class LoopCandidate:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class LoopCandidates:
+class LoopCandidates(Value):
     """Loop candidates proposed for a query keyframe."""
 
     frame: int
@@ -54,7 +54,7 @@ class LoopCandidates:
 
 
 @dataclass(frozen=True, eq=False)
-class Verification:
+class Verification(Value):
     """Geometric verification of one keyframe pair.
 
     Attributes:
@@ -64,8 +64,9 @@ class Verification:
         n_matches: Descriptor matches.
         n_inliers: Geometric inliers.
         inlier_frac: n_inliers / n_matches.
-        T_match_query: 4×4 float64 pose of the query keyframe in the candidate's camera frame.
-        reason: Why it was rejected (empty when accepted).
+        T_query_match: 4×4 float64 pose of the candidate keyframe in the query's camera frame.
+        reason: ``accepted`` or the first failed test.
+        detail: The numbers behind the decision.
     """
 
     kf_query: int
@@ -74,13 +75,14 @@ class Verification:
     n_matches: int
     n_inliers: int
     inlier_frac: float
-    T_match_query: np.ndarray
+    T_query_match: np.ndarray
     reason: str
+    detail: str
 
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class VerificationResult:
+class VerificationResult(Value):
     """Verification outcomes for the candidates of a query keyframe."""
 
     frame: int

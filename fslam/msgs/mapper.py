@@ -5,7 +5,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from fslam.msgs.base import Role, message
+from fslam.msgs.base import Role, Value, message
 from fslam.msgs.perceive import EdgeType
 
 __all__ = [
@@ -33,7 +33,7 @@ class AssociationOutcome(enum.StrEnum):
 
 
 @dataclass(frozen=True, eq=False)
-class AssociationCandidate:
+class AssociationCandidate(Value):
     """One scored (observation, node) pair: S = φ_geo + φ_sem + φ_ctx (paper Eq. 3).
 
     Attributes:
@@ -58,7 +58,7 @@ class AssociationCandidate:
 
 
 @dataclass(frozen=True, eq=False)
-class AssociationDecision:
+class AssociationDecision(Value):
     """The association of one observation, with every candidate it was scored against."""
 
     det_id: int
@@ -73,7 +73,7 @@ class AssociationDecision:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class AssociationSet:
+class AssociationSet(Value):
     """All association decisions of a frame."""
 
     frame: int
@@ -99,7 +99,7 @@ class EdgeStatus(enum.StrEnum):
 
 
 @dataclass(frozen=True, eq=False)
-class NodeUpdate:
+class NodeUpdate(Value):
     """A change to a persistent node; geometry is in its anchor keyframe's camera frame.
 
     Attributes:
@@ -130,7 +130,7 @@ class NodeUpdate:
 
 
 @dataclass(frozen=True, eq=False)
-class EdgeUpdate:
+class EdgeUpdate(Value):
     """A change to a functional edge (child → parent for local edges, controller → target for remote).
 
     Attributes:
@@ -158,7 +158,7 @@ class EdgeUpdate:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class GraphUpdate:
+class GraphUpdate(Value):
     """The graph delta of a frame."""
 
     frame: int
@@ -169,7 +169,7 @@ class GraphUpdate:
 
 
 @dataclass(frozen=True, eq=False)
-class SnapshotNode:
+class SnapshotNode(Value):
     """A node of a graph snapshot, with anchor-frame and world geometry."""
 
     node_id: str
@@ -185,7 +185,7 @@ class SnapshotNode:
 
 
 @dataclass(frozen=True, eq=False)
-class SnapshotEdge:
+class SnapshotEdge(Value):
     """An edge of a graph snapshot."""
 
     src: str
@@ -198,7 +198,7 @@ class SnapshotEdge:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class GraphSnapshot:
+class GraphSnapshot(Value):
     """The whole functional graph, written on keyframes and at the end of a run."""
 
     frame: int

@@ -6,14 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fslam.msgs.base import message
+from fslam.msgs.base import Value, message
 
 __all__ = ["PoseUpdate"]
 
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class PoseUpdate:
+class PoseUpdate(Value):
     """Optimised keyframe poses, applied at a recorded frame.
 
     Live, the optimiser may finish while later frames arrive; ``apply_at_frame`` records when its
@@ -25,6 +25,8 @@ class PoseUpdate:
         T_world_kf: K×4×4 float64 optimised keyframe poses.
         scale: K float64 Sim3 scales (1 for SE3 backbones).
         n_loop_factors: Loop factors in the graph.
+        loop_pairs: L×2 int64 keyframe pairs (a, b) of the loop factors, in the order they were added.
+        loop_weights: L float64 final weights of the loop factors (GNC weight or robust-kernel weight).
         iterations: Optimiser iterations.
         error_before: Graph error before optimisation.
         error_after: Graph error after optimisation.
@@ -37,6 +39,8 @@ class PoseUpdate:
     T_world_kf: np.ndarray
     scale: np.ndarray
     n_loop_factors: int
+    loop_pairs: np.ndarray
+    loop_weights: np.ndarray
     iterations: int
     error_before: float
     error_after: float

@@ -5,14 +5,16 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from fslam.msgs.base import Mask, Role, message
+from fslam.msgs.base import Mask, Role, Value, message
 
 __all__ = [
     "Detection",
     "DetectionSet",
     "EdgeType",
+    "FrameResult",
     "LlmCallKind",
     "LlmExchange",
+    "LlmExchangeSet",
     "RelationHint",
     "RelationStatus",
     "RemoteHint",
@@ -22,7 +24,7 @@ __all__ = [
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class Tags:
+class Tags(Value):
     """Open-vocabulary tags of a frame (RAM++ or the simulated tagger).
 
     Attributes:
@@ -48,7 +50,7 @@ class LlmCallKind(enum.StrEnum):
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class LlmExchange:
+class LlmExchange(Value):
     """One LLM request and its response, as the perceive stage used it.
 
     Secrets (API keys, auth headers) are never part of ``request_json``.
@@ -58,7 +60,8 @@ class LlmExchange:
         model: Model name sent to the endpoint.
         cassette_key: Content hash of the request (the cassette key).
         occurrence: How many identical requests came before this one in the run.
-        request_json: Canonical JSON of the chat-completions request body.
+        request_json: Canonical JSON of the cassette request: the chat-completions body and the prompt
+            template (name, digest); its SHA-256 with the service name is ``cassette_key``.
         response_text: The assistant message content as received.
         parsed_json: The sanitised JSON the stage used (canonical), or empty when parsing failed.
         status: ``ok``, or the failure (``malformed``, ``truncated``, ``http_429``, ``timeout`` ...).
@@ -76,6 +79,37 @@ class LlmExchange:
     parsed_json: str
     status: str
     attempts: int
+
+
+@message(version=1)
+@dataclass(frozen=True, eq=False)
+class LlmExchangeSet(Value):
+    """The LLM exchanges of one frame (scene classification, atlas, incremental), in call order."""
+
+    frame: int
+    stamp_ns: int
+    exchanges: tuple[LlmExchange, ...]
+
+
+@message(version=1)
+@dataclass(frozen=True, eq=False)
+class FrameResult(Value):
+    """The LLM stage's functional structure for a frame (the reference's ``frame_result``).
+
+    It is the functional-structure gate δ of the 2D relation rules and the source of relation texts.
+
+    Attributes:
+        scene_type: Locked scene type (``unknown`` before the lock).
+        scene_locked: A scene is locked.
+        result_json: Canonical JSON: ``present`` objects with carriers and units and their relation
+            texts, ``remote_relation_candidates``, known / unknown / observed tags, roles.
+    """
+
+    frame: int
+    stamp_ns: int
+    scene_type: str
+    scene_locked: bool
+    result_json: str
 
 
 class EdgeType(enum.StrEnum):
@@ -98,7 +132,7 @@ class RelationStatus(enum.StrEnum):
 
 
 @dataclass(frozen=True, eq=False)
-class Detection:
+class Detection(Value):
     """One text-prompted detection.
 
     Attributes:
@@ -125,7 +159,7 @@ class Detection:
 
 
 @dataclass(frozen=True, eq=False)
-class RelationHint:
+class RelationHint(Value):
     """A 2D local-relation candidate between two detections of the frame.
 
     Attributes:
@@ -150,7 +184,7 @@ class RelationHint:
 
 
 @dataclass(frozen=True, eq=False)
-class RemoteHint:
+class RemoteHint(Value):
     """A remote relation candidate seen in 2D (controller → target) within the frame."""
 
     from_det: int
@@ -163,7 +197,7 @@ class RemoteHint:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class DetectionSet:
+class DetectionSet(Value):
     """All detections of a frame with their relation hints.
 
     Attributes:

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from fslam.msgs.base import message
+from fslam.msgs.base import Value, message
 
 __all__ = ["CassetteEntry", "CassetteRecord", "FrameTick", "StageTiming"]
 
 
 @dataclass(frozen=True, eq=False)
-class CassetteEntry:
+class CassetteEntry(Value):
     """One external call (LLM, tagger, segmenter, neural backbone) and its response.
 
     The cassette key is a content hash of ``request_json``; ``occurrence`` counts identical requests
@@ -37,7 +37,7 @@ class CassetteEntry:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class CassetteRecord:
+class CassetteRecord(Value):
     """The external calls a stage made for one frame (on ``/<stage>/cassette``)."""
 
     frame: int
@@ -48,7 +48,7 @@ class CassetteRecord:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class StageTiming:
+class StageTiming(Value):
     """Wall-clock time a stage spent on a frame (on ``/<stage>/timing``; ignored by diff)."""
 
     frame: int
@@ -60,7 +60,7 @@ class StageTiming:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class FrameTick:
+class FrameTick(Value):
     """One per frame on ``/source/frame``: the frame clock a replay steps its stages by."""
 
     frame: int

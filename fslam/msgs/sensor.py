@@ -6,14 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fslam.msgs.base import CameraIntrinsics, message
+from fslam.msgs.base import CameraIntrinsics, Value, message
 
-__all__ = ["Frame", "GroundTruthMasks"]
+__all__ = ["Frame", "GroundTruthMasks", "GroundTruthScene"]
 
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class Frame:
+class Frame(Value):
     """One sensor frame as a source yields it.
 
     In the log it is split over Foxglove channels (``/sensor/rgb``, ``/sensor/depth``,
@@ -45,7 +45,7 @@ class Frame:
 
 @message(version=1)
 @dataclass(frozen=True, eq=False)
-class GroundTruthMasks:
+class GroundTruthMasks(Value):
     """Ground-truth instance and role masks of a frame (synthetic sources; on ``/gt/masks``).
 
     Only simulated perception back ends read them (as an external service would see the image); the
@@ -60,3 +60,21 @@ class GroundTruthMasks:
     stamp_ns: int
     instance: np.ndarray
     role: np.ndarray
+
+
+@message(version=1)
+@dataclass(frozen=True, eq=False)
+class GroundTruthScene(Value):
+    """The ground-truth scene of a synthetic source, once at frame 0 on ``/gt/scene``.
+
+    Like ``/gt/masks`` it is read only by simulated perception back ends.
+
+    Attributes:
+        schema: Schema of ``scene_json`` (e.g. ``fslam.synthetic.Scene/1``).
+        scene_json: The scene as canonical JSON.
+    """
+
+    frame: int
+    stamp_ns: int
+    schema: str
+    scene_json: str

@@ -21,7 +21,9 @@ __all__ = [
 ]
 
 _PIPELINES: dict[str, str] = {
-    "demo": "fslam.pipeline.demo:PIPELINE",
+    "demo": "fslam.pipeline.pipelines:DEMO",
+    "slam": "fslam.pipeline.pipelines:SLAM",
+    "functional-slam": "fslam.pipeline.pipelines:FUNCTIONAL_SLAM",
 }
 _SOURCES: dict[str, str] = {
     "builtin": "fslam.pipeline.sources:BUILTIN",

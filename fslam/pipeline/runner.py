@@ -158,6 +158,7 @@ class _Engine:
                         f"stage '{spec.name}', frame {frame}: {topic} carries frame {msg.frame} / stamp "
                         f"{msg.stamp_ns}, expected {frame} / {stamp_ns}"
                     )
+                msgs.freeze_arrays(msg)  # live outputs are read-only, exactly like decoded ones
                 self.writer.write(topic, msg, stage=spec.name)
                 available[topic] = msg
                 if topic in self.feedback_topics:
@@ -253,6 +254,7 @@ def record(
                     f"source: frame {n} has stamp {frame_msg.stamp_ns} ns, not after the previous {last_stamp} ns"
                 )
             last_stamp = frame_msg.stamp_ns
+            msgs.freeze_arrays(frame_msg)
             writer.write(SENSOR_TOPIC, frame_msg, stage="source")
             available = {SENSOR_TOPIC: frame_msg}
             for topic, extra in extras.items():
@@ -261,6 +263,7 @@ def record(
                     raise PipelineError(
                         f"source {source_name}: frame {n} has an undeclared or wrong {topic} output"
                     )
+                msgs.freeze_arrays(extra)
                 writer.write(topic, extra, stage="source")
                 available[topic] = extra
             engine.step(n, frame_msg.stamp_ns, available)

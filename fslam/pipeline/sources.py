@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fslam.msgs import GroundTruthMasks
+from fslam.msgs import GroundTruthMasks, GroundTruthScene
 from fslam.pipeline.stage import SourceEnv, SourceSpec
 from fslam.sources.builtin import BuiltinConfig, BuiltinSource
 
@@ -43,6 +43,7 @@ SYNTHETIC = SourceSpec(
     _synthetic_config(),
     _synthetic,
     "The synthetic functional world (rooms with O/C/U ground truth, CPU RGB-D renderer).",
-    outputs={"/gt/masks": GroundTruthMasks},
+    outputs={"/gt/masks": GroundTruthMasks, "/gt/scene": GroundTruthScene},
     expand=_synthetic_expand,
+    default_pipeline="functional-slam",
 )

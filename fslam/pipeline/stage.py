@@ -140,6 +140,7 @@ class SourceSpec:
         outputs: Per-frame topics besides ``/sensor`` and their message types.
         expand: Maps a config naming a preset (e.g. ``source.preset = "kitchen"``) to the full base
             config of that preset, onto which recipes and ``--set`` are applied again.
+        default_pipeline: Pipeline of ``fslam record <kind>`` when no preset names one.
     """
 
     name: str
@@ -148,6 +149,7 @@ class SourceSpec:
     doc: str = ""
     outputs: Mapping[str, type] = field(default_factory=dict)
     expand: Callable[[Any], Any] | None = None
+    default_pipeline: str = "slam"
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ import numpy as np
 
 from fslam.config import setting
 from fslam.errors import ConfigError
-from fslam.msgs import Frame, GroundTruthMasks
+from fslam.msgs import Frame, GroundTruthMasks, GroundTruthScene
 from fslam.sources.synthetic import (
     PRESETS,
     RenderConfig,
@@ -24,6 +24,7 @@ from fslam.sources.synthetic import (
     export_fungraph,
     preset,
 )
+from fslam.sources.synthetic.scene import SCENE_SCHEMA
 
 __all__ = ["SyntheticSource", "SyntheticSourceConfig", "expand_preset"]
 
@@ -109,12 +110,17 @@ class SyntheticSource:
         return out
 
     def frames(self) -> Iterator[tuple[Frame, Mapping[str, Any]]]:
-        """Frames with ``/gt/masks``; depth is stored in millimetres (the sensor model quantises to 1 mm)."""
+        """Frames with ``/gt/masks`` (and ``/gt/scene`` at frame 0); depth in millimetres (the sensor quantises to 1 mm)."""
         cam = self.seq.camera
+        scene_json = json.dumps(self.seq.scene.to_dict(), sort_keys=True, separators=(",", ":"))
+        schema = "/".join(str(p) for p in SCENE_SCHEMA)
         for i in range(len(self.seq)):
             f = self.seq.frame(i)
             img = f.image
             depth = np.clip(np.round(img.depth_m * DEPTH_UNITS_PER_M), 0, 65535).astype(np.uint16)
             frame = Frame(i, f.stamp_ns, img.rgb, depth, DEPTH_UNITS_PER_M, cam, f.T_world_cam)
             masks = GroundTruthMasks(i, f.stamp_ns, img.instance.astype(np.int32), img.role.astype(np.uint8))
-            yield frame, {"/gt/masks": masks}
+            extras: dict[str, Any] = {"/gt/masks": masks}
+            if i == 0:
+                extras["/gt/scene"] = GroundTruthScene(0, f.stamp_ns, schema, scene_json)
+            yield frame, extras

@@ -41,12 +41,24 @@ class GroundTruthConfig:
 
 @dataclass(frozen=True)
 class GroundTruthStep:
-    """Result of one frame: estimated pose, reference keyframe and keyframe decision."""
+    """Result of one frame, with the same keyframe semantics as the RGB-D tracker.
+
+    Attributes:
+        T_world_cam: Estimated camera-to-world pose (ground truth plus accumulated drift).
+        kf_id: Reference keyframe that ``T_kf_cam`` is measured against.
+        T_kf_cam: Pose in ``kf_id``'s camera frame; for a new keyframe, the odometry constraint.
+        new_kf_id: Id of the keyframe this frame became, or -1.
+    """
 
     T_world_cam: np.ndarray
-    T_kf_cam: np.ndarray
     kf_id: int
-    is_keyframe: bool
+    T_kf_cam: np.ndarray
+    new_kf_id: int
+
+    @property
+    def is_keyframe(self) -> bool:
+        """The frame became a keyframe."""
+        return self.new_kf_id >= 0
 
 
 def _exp_se3(rotvec: np.ndarray, trans: np.ndarray) -> np.ndarray:
@@ -65,7 +77,8 @@ class GroundTruthBackbone:
     """Turns ground-truth poses into estimated poses with accumulated drift, and picks keyframes.
 
     The drift is a random walk applied on the right of the pose increment, so it accumulates like
-    odometry error: ``T_est(t) = T_est(t-1) · ΔT_gt · Exp(ξ)``, ξ ~ N(0, σ² scaled by distance).
+    odometry error: ``T_est(t) = T_est(t-1) · ΔT_gt · Exp(ξ)``, ξ ~ N(0, σ² scaled by distance). With
+    every drift σ zero the estimate is the ground truth exactly.
     """
 
     def __init__(self, cfg: GroundTruthConfig, rng: np.random.Generator) -> None:
@@ -73,19 +86,36 @@ class GroundTruthBackbone:
         self.rng = rng
         self._prev_gt: np.ndarray | None = None
         self._est: np.ndarray | None = None
-        self._kf_est: np.ndarray | None = None
-        self._kf_id = -1
+        self._kf_poses: list[np.ndarray] = []
+
+    @property
+    def exact(self) -> bool:
+        """No drift is configured."""
+        c = self.cfg
+        return not (
+            c.drift_rot_rad_per_m
+            or c.drift_trans_per_m
+            or c.drift_rot_rad_per_frame
+            or c.drift_trans_m_per_frame
+        )
+
+    def keyframe_pose(self, kf_id: int) -> np.ndarray:
+        """The current world pose of a keyframe (estimated, or the last applied update)."""
+        return self._kf_poses[kf_id].copy()
+
+    def update_keyframe_poses(self, kf_ids: list[int] | tuple[int, ...], T_world_kf: np.ndarray) -> None:
+        """Apply optimised keyframe poses; the running estimate moves with its reference keyframe."""
+        ref = len(self._kf_poses) - 1
+        for kf, T in zip(kf_ids, T_world_kf, strict=True):
+            k = int(kf)
+            if k == ref and self._est is not None:
+                self._est = np.array(T, dtype=np.float64) @ np.linalg.inv(self._kf_poses[k]) @ self._est
+            self._kf_poses[k] = np.array(T, dtype=np.float64)
 
     def step(self, T_world_cam_gt: np.ndarray) -> GroundTruthStep:
         """Process the next frame's ground-truth pose."""
         cfg = self.cfg
-        exact = not (
-            cfg.drift_rot_rad_per_m
-            or cfg.drift_trans_per_m
-            or cfg.drift_rot_rad_per_frame
-            or cfg.drift_trans_m_per_frame
-        )
-        if self._est is None or self._prev_gt is None or exact:
+        if self._est is None or self._prev_gt is None or self.exact:
             est = np.array(T_world_cam_gt, dtype=np.float64)
         else:
             delta = np.linalg.inv(self._prev_gt) @ T_world_cam_gt
@@ -96,16 +126,15 @@ class GroundTruthBackbone:
             est = self._est @ delta @ _exp_se3(noise[:3] * sr, noise[3:] * st)
         self._prev_gt = np.array(T_world_cam_gt, dtype=np.float64)
         self._est = est
-        new_kf = self._kf_est is None
-        if not new_kf:
-            assert self._kf_est is not None
-            rel = np.linalg.inv(self._kf_est) @ est
-            new_kf = (
-                float(np.linalg.norm(rel[:3, 3])) > cfg.kf_trans_m
-                or _rot_angle_deg(rel[:3, :3]) > cfg.kf_rot_deg
-            )
+        if not self._kf_poses:
+            self._kf_poses.append(est.copy())
+            return GroundTruthStep(est, 0, np.eye(4), 0)
+        ref = len(self._kf_poses) - 1
+        rel = np.linalg.inv(self._kf_poses[ref]) @ est
+        new_kf = (
+            float(np.linalg.norm(rel[:3, 3])) > cfg.kf_trans_m or _rot_angle_deg(rel[:3, :3]) > cfg.kf_rot_deg
+        )
         if new_kf:
-            self._kf_id += 1
-            self._kf_est = est
-        assert self._kf_est is not None
-        return GroundTruthStep(est, np.linalg.inv(self._kf_est) @ est, self._kf_id, new_kf)
+            self._kf_poses.append(est.copy())
+            return GroundTruthStep(est, ref, rel, ref + 1)
+        return GroundTruthStep(est, ref, rel, -1)

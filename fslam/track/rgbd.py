@@ -46,8 +46,8 @@ from fslam.geom.features import (
     refine_pose,
 )
 from fslam.geom.pnp import FeatureResidualModel, LinearBlock, PnpSolver, cross3
-from fslam.geom.se3 import inv_T, transform_points
-from fslam.msgs import CameraIntrinsics, KeyframeFeatures, TrackStatus, pointmap_from_depth
+from fslam.geom.se3 import inv_T, project_to_rotation, transform_points
+from fslam.msgs import CameraIntrinsics, KeyframeFeatures, TrackStatus, depth_confidence, pointmap_from_depth
 from fslam.track.errors import TrackError
 
 __all__ = [
@@ -244,6 +244,13 @@ class _Estimate:
 _FAILED = _Estimate(False, np.eye(4), 0, 0, 0.0, float("nan"), float("nan"), 0)
 
 
+def _rigid(T: np.ndarray) -> np.ndarray:
+    """``T`` with its rotation block projected onto SO(3)."""
+    out = np.array(T, dtype=np.float64)
+    out[:3, :3] = project_to_rotation(out[:3, :3])
+    return out
+
+
 def _rays(camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
     """Per-column ``(u - cx) / fx`` and per-row ``(v - cy) / fy`` in float32, as pointmap_from_depth."""
     u = np.arange(camera.width, dtype=np.float32)[None, :]
@@ -286,12 +293,14 @@ def rgbd_pointmap(
         )
     else:
         xyz, valid = _pointmap_with_rays(depth_m, rays, config)
-    z = np.where(valid > 0, depth_m.astype(np.float32), np.float32(1.0))
-    a = np.float32(config.depth_sigma_m)
-    b = np.float32(config.depth_sigma_quad)
-    ref = a + b * np.float32(config.conf_ref_depth_m) ** 2
-    conf = np.minimum((ref / (a + b * z * z)) ** 2, np.float32(1.0)) * valid
-    return xyz, conf.astype(np.float32)
+    conf = depth_confidence(
+        depth_m,
+        valid,
+        depth_sigma_m=config.depth_sigma_m,
+        depth_sigma_quad=config.depth_sigma_quad,
+        conf_ref_depth_m=config.conf_ref_depth_m,
+    )
+    return xyz, conf
 
 
 def _orb(config: RgbdTrackerConfig) -> cv2.ORB:
@@ -509,8 +518,10 @@ class RgbdTracker:
                 )  # fmt: skip
             status = TrackStatus.RELOCALIZED
 
-        T_base_cam = inv_T(est.T_cam_ref)
-        T_world_cam = base.T_world_kf @ T_base_cam
+        # Re-orthonormalise: the constant-velocity prior compounds poses frame after frame, and
+        # rounding left in a rotation block grows geometrically through that recursion.
+        T_base_cam = inv_T(_rigid(est.T_cam_ref))
+        T_world_cam = _rigid(base.T_world_kf @ T_base_cam)
         if status is TrackStatus.RELOCALIZED:
             make_kf, note = True, f"relocalised against keyframe {base.kf_id}"
         elif est.match_frac < cfg.match_frac_thresh:

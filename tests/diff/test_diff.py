@@ -52,7 +52,9 @@ def test_missing_extra_messages_and_channels(tmp_path: Path) -> None:
 
 def test_schema_difference(tmp_path: Path) -> None:
     """The same topic with another message type is a schema difference."""
-    pu = msgs.PoseUpdate(0, 1000, 1, (0,), np.eye(4)[None], np.ones(1), 0, 0, 0.0, 0.0)
+    pu = msgs.PoseUpdate(
+        0, 1000, 1, (0,), np.eye(4)[None], np.ones(1), 0, np.zeros((0, 2), np.int64), np.zeros(0), 0, 0.0, 0.0
+    )
     a = write_log(tmp_path / "a.mcap", [("/x/tags", _tags(0))])
     b = write_log(tmp_path / "b.mcap", [("/x/tags", pu)])
     (c,) = diff_logs(open_log(a), open_log(b)).channels

@@ -77,7 +77,9 @@ def test_newer_schema_version_is_refused(
 ) -> None:
     """A channel written by a newer fslam (schema v99) is refused when decoded, naming channel and versions."""
     rng = np.random.default_rng(0)
-    tr = msgs.TrackingResult(0, 1000, 0, True, np.eye(4), np.eye(4), msgs.TrackStatus.OK, 0, 0, 1.0, -1, "")
+    tr = msgs.TrackingResult(
+        0, 1000, 0, 0, True, np.eye(4), np.eye(4), msgs.TrackStatus.OK, 0, 0, 1.0, -1, ""
+    )
     with monkeypatch.context() as m:
         m.setitem(msgs_base._VERSIONS, msgs.TrackingResult, 99)
         path = write_log(tmp_path / "new.mcap", [("/sensor", frame(0, rng)), ("/track/result", tr)])

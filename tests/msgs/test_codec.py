@@ -52,7 +52,7 @@ def test_arrays_keep_dtype_shape_and_bits() -> None:
     """Arrays come back with their dtype, shape and bytes, including NaN payloads and -0.0."""
     T = np.array([[np.nan, -0.0, np.inf, 1e-310]] * 4, dtype=np.float64)
     m = msgs.TrackingResult(
-        1, 2, 0, True, T, T.astype(np.float32).astype(np.float64), msgs.TrackStatus.OK, 1, 1, 0.5, -1, ""
+        1, 2, 0, 0, True, T, T.astype(np.float32).astype(np.float64), msgs.TrackStatus.OK, 1, 1, 0.5, -1, ""
     )
     back = msgs.codec_for(msgs.TrackingResult).decode(msgs.codec_for(msgs.TrackingResult).encode(m))
     assert back.T_kf_cam.dtype == np.float64 and back.T_kf_cam.shape == (4, 4)
@@ -62,7 +62,7 @@ def test_arrays_keep_dtype_shape_and_bits() -> None:
 def test_big_endian_input_is_stored_little_endian() -> None:
     """A big-endian array round-trips to the same values."""
     a = np.arange(12, dtype=">f8").reshape(3, 4)
-    m = msgs.PoseUpdate(0, 0, 1, (0,), a, np.ones(1), 0, 0, 0.0, 0.0)
+    m = msgs.PoseUpdate(0, 0, 1, (0,), a, np.ones(1), 0, np.zeros((0, 2), np.int64), np.zeros(0), 0, 0.0, 0.0)
     back = msgs.codec_for(msgs.PoseUpdate).decode(msgs.codec_for(msgs.PoseUpdate).encode(m))
     np.testing.assert_array_equal(back.T_world_kf, a)
 
@@ -70,10 +70,12 @@ def test_big_endian_input_is_stored_little_endian() -> None:
 def test_wrong_types_are_refused_with_the_field_named() -> None:
     """A float in an int field, a missing required array or a short fixed tuple is an error naming it."""
     codec = msgs.codec_for(msgs.TrackingResult)
-    bad = msgs.TrackingResult(0, 0, 1.5, False, np.eye(4), np.eye(4), msgs.TrackStatus.OK, 0, 0, 0.0, -1, "")  # type: ignore[arg-type]
+    bad = msgs.TrackingResult(
+        0, 0, 1.5, -1, False, np.eye(4), np.eye(4), msgs.TrackStatus.OK, 0, 0, 0.0, -1, ""
+    )  # type: ignore[arg-type]
     with pytest.raises(msgs.MessageError, match="TrackingResult"):
         codec.encode(bad)
-    missing = msgs.TrackingResult(0, 0, 1, False, None, np.eye(4), msgs.TrackStatus.OK, 0, 0, 0.0, -1, "")  # type: ignore[arg-type]
+    missing = msgs.TrackingResult(0, 0, 1, -1, False, None, np.eye(4), msgs.TrackStatus.OK, 0, 0, 0.0, -1, "")  # type: ignore[arg-type]
     with pytest.raises(msgs.MessageError, match="T_kf_cam"):
         codec.encode(missing)
     obs = msgs.NodeObservation(
@@ -98,7 +100,7 @@ def test_unknown_enum_value_on_decode_is_an_error() -> None:
     """Bytes carrying an enum value this fslam does not know are refused clearly."""
     codec = msgs.codec_for(msgs.TrackingResult)
     pb = codec.to_pb(
-        msgs.TrackingResult(0, 0, 0, False, np.eye(4), np.eye(4), msgs.TrackStatus.OK, 0, 0, 0.0, -1, "")
+        msgs.TrackingResult(0, 0, 0, -1, False, np.eye(4), np.eye(4), msgs.TrackStatus.OK, 0, 0, 0.0, -1, "")
     )
     pb.status = "teleported"
     with pytest.raises(msgs.MessageError, match="teleported"):

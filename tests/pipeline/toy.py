@@ -23,6 +23,7 @@ from fslam.config import setting
 from fslam.pipeline import PipelineSpec, StageContext, StageEnv, StageSpec
 
 PIPELINE_PATH = "tests.pipeline.toy:PIPELINE"
+_NO_LOOPS = np.zeros((0, 2), dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,7 @@ class Alpha:
             ctx.frame,
             ctx.stamp_ns,
             self.count // 5,
+            self.count // 5 if self.count % 5 == 1 else -1,
             self.count % 5 == 1,
             np.eye(4),
             T,
@@ -120,7 +122,18 @@ class Gamma:
             T = np.eye(4)[None].copy()
             T[0, :3, 3] = ctx.rng.normal(0.0, self.cfg.correction_m, 3)
             out["/gamma/correction"] = msgs.PoseUpdate(
-                ctx.frame, ctx.stamp_ns, ctx.frame + self.cfg.delay, (0,), T, np.ones(1), 0, 1, 0.0, 0.0
+                ctx.frame,
+                ctx.stamp_ns,
+                ctx.frame + self.cfg.delay,
+                (0,),
+                T,
+                np.ones(1),
+                0,
+                _NO_LOOPS,
+                np.zeros(0),
+                1,
+                0.0,
+                0.0,
             )
         return out
 
