@@ -378,6 +378,157 @@ def demo(
     out.print(f"demo files in {report.directory}")
 
 
+def _pct(r: Any) -> str:
+    v = r.value
+    return "—" if v is None else f"{100 * v:.1f}"
+
+
+@app.command("eval")
+def eval_(
+    log: Annotated[Path, typer.Argument(help="The log (overlays resolved).")],
+    json_: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override an eval key, e.g. ate.align=se3 (repeatable).")
+    ] = None,
+    tum_out: Annotated[
+        Path | None,
+        typer.Option("--tum-out", help="Write estimate / odometry / ground truth TUM files here."),
+    ] = None,
+) -> None:
+    """ATE (loop-closed and odometry-only) and node / triplet Recall@K of the final graph.
+
+    [bold]Examples[/]
+
+      fslam eval run.mcap
+
+      fslam eval run.mcap --set ate.align=se3 --set frames=all --json
+    """
+    from fslam.config import apply_set
+    from fslam.eval.ate import write_tum_trajectory
+    from fslam.eval.log_eval import LogEvalConfig, evaluate_log
+    from fslam.log import open_log
+
+    try:
+        cfg = apply_set(LogEvalConfig(), list(set_ or []))
+        ev = evaluate_log(open_log(log), cfg)
+        if tum_out is not None:
+            tum_out.mkdir(parents=True, exist_ok=True)
+            for name, traj in (
+                ("estimate", ev.trajectories.optimized),
+                ("odometry", ev.trajectories.odometry),
+            ):
+                target = tum_out / f"{log.stem}.{name}.txt"
+                if target.exists():
+                    raise FslamError(f"{target}: exists; choose another --tum-out")
+                write_tum_trajectory(target, traj, header=f"{name} of {log.name} ({ev.frames.value})")
+            if ev.trajectories.ground_truth is not None:
+                write_tum_trajectory(tum_out / f"{log.stem}.groundtruth.txt", ev.trajectories.ground_truth)
+    except FslamError as exc:
+        raise _fail(exc) from None
+    if json_:
+        out.print_json(json.dumps(ev.to_json()))
+        return
+    out.print(f"[bold]{ev.path}[/]  ({ev.frames.value}, {ev.trajectories.n_pose_updates} pose updates)")
+    if ev.ate:
+        t = Table(title=f"ATE ({cfg.ate.align.value} alignment)", show_edge=False, pad_edge=False)
+        for col in ("trajectory", "pairs", "RMSE mm", "mean mm", "median mm", "max mm", "scale"):
+            t.add_column(col)
+        for name, r in ev.ate.items():
+            t.add_row(
+                "loop-closed" if name == "optimized" else "odometry only",
+                str(r.n_pairs),
+                f"{1000 * r.rmse_m:.1f}",
+                f"{1000 * r.mean_m:.1f}",
+                f"{1000 * r.median_m:.1f}",
+                f"{1000 * r.max_m:.1f}",
+                f"{r.alignment.scale:.4f}",
+            )
+        out.print(t)
+    else:
+        out.print("ATE: the log has no ground-truth poses")
+    if not ev.graph:
+        out.print(f"graph: {ev.graph_note}")
+    for res in ev.graph:
+        title = f"{res.profile}: labels {res.label_encoder}, relations {res.relation_encoder}"
+        t = Table(title=title, show_edge=False, pad_edge=False)
+        t.add_column("metric")
+        for n in res.nodes:
+            for c in n.categories:
+                t.add_column(f"node R@{n.k} {c}")
+        t.add_row("%", *[_pct(r) for n in res.nodes for r in n.categories.values()])
+        out.print(t)
+        t2 = Table(show_edge=False, pad_edge=False)
+        t2.add_column("metric")
+        for tr in res.triplets:
+            for m in ("Node Assoc.", "Edge Pred.", "Overall"):
+                t2.add_column(f"triplet R@{tr.k} {m}")
+        t2.add_row("%", *[_pct(x) for tr in res.triplets for x in (tr.node_assoc, tr.edge_pred, tr.overall)])
+        out.print(t2)
+
+
+export_app = typer.Typer(help="Export the graph or the trajectories of a log.", no_args_is_help=True)
+app.add_typer(export_app, name="export")
+
+
+@export_app.command("graph")
+def export_graph(
+    log: Annotated[Path, typer.Argument(help="The log.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="JSON file to write (must not exist).")],
+    all_edges: Annotated[bool, typer.Option("--all-edges", help="Also export tentative edges.")] = False,
+) -> None:
+    """Export the final functional graph as OpenFunGraph-style JSON.
+
+    [bold]Example[/]
+
+      fslam export graph run.mcap -o graph.json
+    """
+    from fslam.eval.log_eval import log_predicted_graph
+    from fslam.graph import write_openfungraph_json
+    from fslam.log import open_log
+
+    try:
+        if output.exists():
+            raise FslamError(f"{output}: exists; choose another -o")
+        g = log_predicted_graph(open_log(log))
+        if g is None:
+            raise FslamError(f"{log}: no /map/graph channel; the log has no mapper output to export")
+        write_openfungraph_json(g, output, committed_only=not all_edges)
+    except FslamError as exc:
+        raise _fail(exc) from None
+    out.print(f"wrote {output}: {len(g.nodes)} nodes, {len(g.edges)} edges")
+
+
+@export_app.command("trajectory")
+def export_trajectory(
+    log: Annotated[Path, typer.Argument(help="The log.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="TUM file to write (must not exist).")],
+    frames: Annotated[str, typer.Option("--frames", help="keyframes (default) or all.")] = "keyframes",
+    odometry: Annotated[bool, typer.Option("--odometry", help="Odometry only (no loop closure).")] = False,
+) -> None:
+    """Export the estimated trajectory in TUM format (timestamp tx ty tz qx qy qz qw).
+
+    [bold]Example[/]
+
+      fslam export trajectory run.mcap -o run.txt
+    """
+    from fslam.eval.ate import write_tum_trajectory
+    from fslam.eval.log_eval import FrameSet, log_trajectories
+    from fslam.log import open_log
+
+    try:
+        if output.exists():
+            raise FslamError(f"{output}: exists; choose another -o")
+        try:
+            which = FrameSet(frames)
+        except ValueError:
+            raise FslamError(f"--frames {frames!r}: expected keyframes or all") from None
+        traj = log_trajectories(open_log(log), frames=which)
+        write_tum_trajectory(output, traj.odometry if odometry else traj.optimized)
+    except FslamError as exc:
+        raise _fail(exc) from None
+    out.print(f"wrote {output}")
+
+
 @app.command()
 def config(
     source: Annotated[str, typer.Argument(help="A preset name or path, a source kind, or a log (.mcap).")],

@@ -32,7 +32,7 @@ from fslam.msgs.mapper import (
     SnapshotEdge,
     SnapshotNode,
 )
-from fslam.msgs.optimize import PoseUpdate
+from fslam.msgs.optimize import LoopGateDecision, LoopGateSet, PoseUpdate
 from fslam.msgs.perceive import (
     Detection,
     DetectionSet,
@@ -87,6 +87,8 @@ __all__ = [
     "LlmExchangeSet",
     "LoopCandidate",
     "LoopCandidates",
+    "LoopGateDecision",
+    "LoopGateSet",
     "Mask",
     "MessageCodec",
     "MessageError",

@@ -8,7 +8,7 @@ import numpy as np
 
 from fslam.msgs.base import Value, message
 
-__all__ = ["PoseUpdate"]
+__all__ = ["LoopGateDecision", "LoopGateSet", "PoseUpdate"]
 
 
 @message(version=1)
@@ -44,3 +44,36 @@ class PoseUpdate(Value):
     iterations: int
     error_before: float
     error_after: float
+
+
+@dataclass(frozen=True, eq=False)
+class LoopGateDecision(Value):
+    """Whether a verified loop entered the pose graph.
+
+    Attributes:
+        kf_query: Query keyframe.
+        kf_match: Candidate keyframe.
+        added: The loop factor was added.
+        reason: ``added``, or why the consistency gate refused it.
+        trans_discrepancy_m: Translation between the measured and the currently estimated relative pose.
+        rot_discrepancy_rad: Rotation between them.
+        path_m: Odometry path length between the two keyframes (the drift budget scales with it).
+    """
+
+    kf_query: int
+    kf_match: int
+    added: bool
+    reason: str
+    trans_discrepancy_m: float
+    rot_discrepancy_rad: float
+    path_m: float
+
+
+@message(version=1)
+@dataclass(frozen=True, eq=False)
+class LoopGateSet(Value):
+    """The gate decisions on the verified loops of a keyframe (on ``/optimize/loops``)."""
+
+    frame: int
+    stamp_ns: int
+    decisions: tuple[LoopGateDecision, ...]

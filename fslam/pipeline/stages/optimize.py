@@ -14,7 +14,15 @@ from typing import Any
 import numpy as np
 
 from fslam.config import check_range, setting
-from fslam.msgs import PoseUpdate, TrackingResult, TrackStatus, VerificationResult
+from fslam.geom.se3 import inv_T, rotation_angle_rad
+from fslam.msgs import (
+    LoopGateDecision,
+    LoopGateSet,
+    PoseUpdate,
+    TrackingResult,
+    TrackStatus,
+    VerificationResult,
+)
 from fslam.optimize.pose_graph import PoseGraph, PoseGraphConfig
 from fslam.pipeline.stage import StageContext, StageEnv, StageSpec
 
@@ -23,8 +31,17 @@ __all__ = ["OPTIMIZE", "OptimizeConfig", "OptimizeStage"]
 
 @dataclass(frozen=True)
 class OptimizeConfig(PoseGraphConfig):
-    """The keyframe pose graph, and when its results apply."""
+    """The keyframe pose graph, its loop consistency gate, and when its results apply."""
 
+    loop_gate: bool = setting(
+        True, "Refuse verified loops inconsistent with the current estimate beyond the drift budget (fslam)."
+    )
+    gate_trans_m: float = setting(0.15, "Gate: translation discrepancy allowed at zero path length (metres).")
+    gate_trans_per_m: float = setting(0.05, "Gate: extra translation discrepancy allowed per metre of path.")
+    gate_rot_rad: float = setting(0.15, "Gate: rotation discrepancy allowed at zero path length (radians).")
+    gate_rot_per_m: float = setting(
+        0.02, "Gate: extra rotation discrepancy allowed per metre of path (rad/m)."
+    )
     apply_delay_frames: int = setting(
         1, "Frames after the optimisation at which its poses apply (1 = the next frame, as a sequential run)."
     )
@@ -32,6 +49,8 @@ class OptimizeConfig(PoseGraphConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_range("optimize.apply_delay_frames", self.apply_delay_frames, lo=1)
+        for name in ("gate_trans_m", "gate_trans_per_m", "gate_rot_rad", "gate_rot_per_m"):
+            check_range(f"optimize.{name}", getattr(self, name), lo=0.0)
 
 
 class OptimizeStage:
@@ -41,6 +60,26 @@ class OptimizeStage:
         self.cfg = cfg
         self.graph = PoseGraph(cfg)
         self.loop_pairs: list[tuple[int, int]] = []
+        self.path_m: dict[int, float] = {}
+
+    def _gate(self, kf_a: int, kf_b: int, T_a_b: np.ndarray) -> LoopGateDecision:
+        est = inv_T(self.graph.pose_estimate(kf_a)) @ self.graph.pose_estimate(kf_b)
+        E = inv_T(est) @ T_a_b
+        dt = float(np.linalg.norm(E[:3, 3]))
+        dr = rotation_angle_rad(E[:3, :3])
+        path = abs(self.path_m.get(kf_a, 0.0) - self.path_m.get(kf_b, 0.0))
+        c = self.cfg
+        max_t = c.gate_trans_m + c.gate_trans_per_m * path
+        max_r = c.gate_rot_rad + c.gate_rot_per_m * path
+        if c.loop_gate and dt > max_t:
+            return LoopGateDecision(
+                kf_a, kf_b, False, f"translation {dt:.2f} m > {max_t:.2f} m", dt, dr, path
+            )
+        if c.loop_gate and dr > max_r:
+            return LoopGateDecision(
+                kf_a, kf_b, False, f"rotation {dr:.3f} rad > {max_r:.3f} rad", dt, dr, path
+            )
+        return LoopGateDecision(kf_a, kf_b, True, "added", dt, dr, path)
 
     def step(self, ctx: StageContext) -> Mapping[str, Any]:
         track: TrackingResult = ctx.inputs["/track/result"]
@@ -48,16 +87,25 @@ class OptimizeStage:
             self.graph.add_keyframe(track.new_kf_id, track.T_world_cam)
             if track.status is not TrackStatus.INIT and track.kf_id != track.new_kf_id:
                 self.graph.add_odometry(track.kf_id, track.new_kf_id, track.T_kf_cam)
+                step = float(np.linalg.norm(track.T_kf_cam[:3, 3]))
+                self.path_m[track.new_kf_id] = self.path_m.get(track.kf_id, 0.0) + step
+            else:
+                self.path_m[track.new_kf_id] = 0.0
         ver: VerificationResult | None = ctx.inputs.get("/loop/verification")
-        added = 0
+        decisions = []
         if ver is not None:
             for v in ver.results:
                 if v.accepted:
-                    self.graph.add_loop(v.kf_query, v.kf_match, v.T_query_match)
-                    self.loop_pairs.append((v.kf_query, v.kf_match))
-                    added += 1
-        if not added:
-            return {}
+                    d = self._gate(v.kf_query, v.kf_match, v.T_query_match)
+                    decisions.append(d)
+                    if d.added:
+                        self.graph.add_loop(v.kf_query, v.kf_match, v.T_query_match)
+                        self.loop_pairs.append((v.kf_query, v.kf_match))
+        out: dict[str, Any] = {}
+        if decisions:
+            out["/optimize/loops"] = LoopGateSet(ctx.frame, ctx.stamp_ns, tuple(decisions))
+        if not any(d.added for d in decisions):
+            return out
         res = self.graph.optimize()
         pairs = np.array(self.loop_pairs, dtype=np.int64).reshape(-1, 2)
         weights = np.array([lp.weight for lp in res.loops], dtype=np.float64)
@@ -75,13 +123,14 @@ class OptimizeStage:
             float(res.error_before),
             float(res.error_after),
         )
-        return {"/optimize/poses": upd}
+        out["/optimize/poses"] = upd
+        return out
 
 
 OPTIMIZE = StageSpec(
     name="optimize",
     config_type=OptimizeConfig,
-    outputs={"/optimize/poses": PoseUpdate},
+    outputs={"/optimize/poses": PoseUpdate, "/optimize/loops": LoopGateSet},
     factory=OptimizeStage,
     inputs=("/track/result", "/loop/verification"),
     doc="Keyframe pose graph (gtsam) with odometry and loop factors; robust kernels, GNC, Sim(3).",
