@@ -89,11 +89,18 @@ def _resolve_recording(spec: str) -> tuple[str, str, list[Any]]:
         if not pipeline or not source:
             raise ConfigError(f"{preset}: a recording preset needs [preset] pipeline and source")
         return str(pipeline), str(source), [recipe]
-    if spec in source_names():
-        from fslam.pipeline import get_source
+    from fslam.pipeline import Recipe, get_source
 
-        return get_source(spec).default_pipeline, spec, []
-    known = ", ".join(preset_names() + source_names())
+    kind, sep, arg = spec.partition(":")
+    if kind in source_names():
+        recipes: list[Any] = []
+        if sep:
+            field = "device" if kind == "camera" else "path"
+            recipes.append(Recipe(f"record {spec}", {"source": {field: arg}}, {}, {}))
+        return get_source(kind).default_pipeline, kind, recipes
+    known = ", ".join(
+        preset_names() + [f"{k}:<path>" if k not in ("builtin", "synthetic") else k for k in source_names()]
+    )
     raise ConfigError(f"{spec!r} is neither a preset (recorders/*.toml) nor a source kind; known: {known}")
 
 
@@ -118,6 +125,8 @@ def record(
       fslam record demo -o run.mcap
 
       fslam record synthetic-kitchen -o run.mcap --set run.seed=3
+
+      fslam record tum:../shared/data/tum_fr3_cabinet -o cabinet.mcap
     """
     from fslam.pipeline import load_recipe
     from fslam.pipeline import record as run_record
@@ -362,17 +371,20 @@ def demo(
     out_dir: Annotated[
         Path, typer.Option("--out", help="Directory for the demo's files (a new run-NNN inside).")
     ] = Path("fslam-demo"),
+    tiny: Annotated[
+        bool, typer.Option("--tiny", help="A seconds-long run on the tiny world (smoke test).")
+    ] = False,
 ) -> None:
-    """Record the embedded default source, replay it, diff, change a stage, diff again, and view.
+    """Record the synthetic kitchen, replay it, diff, change a stage, diff again, evaluate, and view.
 
     [bold]Example[/]
 
       fslam demo
     """
-    from fslam.demo import run_demo
+    from fslam.demo import DEMO_SETTINGS, TINY_SETTINGS, run_demo
 
     try:
-        report = run_demo(out_dir, say=out.print)
+        report = run_demo(out_dir, settings=TINY_SETTINGS if tiny else DEMO_SETTINGS, say=out.print)
     except FslamError as exc:
         raise _fail(exc) from None
     out.print(f"demo files in {report.directory}")
@@ -559,9 +571,11 @@ def config(
             )
             cfg = resolve_config(base, (), list(set_ or []))
         else:
+            from fslam.pipeline.runner import resolve_record_config
+
             pipeline, kind_name, recipes = _resolve_recording(source)
-            cfg = resolve_config(
-                default_config(get_pipeline(pipeline), get_source(kind_name)), recipes, list(set_ or [])
+            cfg = resolve_record_config(
+                get_pipeline(pipeline), get_source(kind_name), recipes, list(set_ or [])
             )
     except FslamError as exc:
         raise _fail(exc) from None

@@ -28,6 +28,12 @@ _PIPELINES: dict[str, str] = {
 _SOURCES: dict[str, str] = {
     "builtin": "fslam.pipeline.sources:BUILTIN",
     "synthetic": "fslam.pipeline.sources:SYNTHETIC",
+    "tum": "fslam.pipeline.sources:TUM",
+    "fungraph3d": "fslam.pipeline.sources:FUNGRAPH3D",
+    "scenefun3d": "fslam.pipeline.sources:SCENEFUN3D",
+    "images": "fslam.pipeline.sources:IMAGES",
+    "video": "fslam.pipeline.sources:VIDEO",
+    "camera": "fslam.pipeline.sources:CAMERA",
 }
 _LOADED: dict[str, object] = {}
 

@@ -38,9 +38,9 @@ from fslam.pipeline.cassette import Cassette, CassetteMode
 from fslam.pipeline.config import Recipe, default_config, resolve_config, run_config_type
 from fslam.pipeline.errors import PipelineError, StageError
 from fslam.pipeline.registry import get_pipeline, get_source
-from fslam.pipeline.stage import PipelineSpec, SourceEnv, Stage, StageContext, StageEnv, StageSpec
+from fslam.pipeline.stage import PipelineSpec, SourceEnv, SourceSpec, Stage, StageContext, StageEnv, StageSpec
 
-__all__ = ["RunResult", "derive_seed", "record", "replay", "stage_topics"]
+__all__ = ["RunResult", "derive_seed", "record", "replay", "resolve_record_config", "stage_topics"]
 
 FRAME_TOPIC = "/source/frame"
 SENSOR_TOPIC = "/sensor"
@@ -178,6 +178,19 @@ class _Engine:
                 self.writer.write(f"/{spec.name}/timing", timing, stage=spec.name)
 
 
+def resolve_record_config(
+    pipeline: PipelineSpec, source_spec: SourceSpec, recipes: Sequence[Recipe] = (), sets: Sequence[str] = ()
+) -> Any:
+    """The config a recording uses: defaults, the source preset's base (``expand``), recipes, ``--set``."""
+    default = default_config(pipeline, source_spec)
+    cfg = resolve_config(default, recipes, sets)
+    if source_spec.expand is not None:
+        cfg = resolve_config(
+            dataclasses.replace(default, source=source_spec.expand(cfg.source)), recipes, sets
+        )
+    return cfg
+
+
 def _config_attachment(writer: LogWriter, cfg: Any) -> None:
     text = tomli_w.dumps(_toml_ready(config_to_dict(cfg)))
     writer.add_attachment("config.toml", "application/toml", text.encode())
@@ -204,12 +217,7 @@ def record(
     """
     pipeline = get_pipeline(pipeline_name)
     source_spec = get_source(source_name)
-    default = default_config(pipeline, source_spec)
-    cfg = resolve_config(default, recipes, sets)
-    if source_spec.expand is not None:
-        cfg = resolve_config(
-            dataclasses.replace(default, source=source_spec.expand(cfg.source)), recipes, sets
-        )
+    cfg = resolve_record_config(pipeline, source_spec, recipes, sets)
     mode = cfg.cassette.mode
     mode = CassetteMode.RECORD if mode is CassetteMode.AUTO else mode
     source = source_spec.factory(cfg.source, SourceEnv(seed=derive_seed(cfg.run.seed, "source")))
@@ -282,6 +290,8 @@ def record(
         close = getattr(source, "close", None)
         if close is not None:
             close()
+    if getattr(source, "stop_reason", ""):
+        status = "stopped"  # a live source ended on Ctrl-C after its last complete frame
     writer.close({"frames": str(n), "status": status})
     wall = {} if engine is None else {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(Path(out), n, status, stages, wall)

@@ -244,9 +244,7 @@ def read_calibration_yaml(path: str | Path) -> Calibration:
             f"{p}: 'calibration' has {len(values)} entries; expected fx, fy, cx, cy and 0, 4, 5, 8, 12 or "
             "14 OpenCV distortion coefficients"
         )
-    cam = _pinhole(
-        _size(w, str(p), "width"), _size(h, str(p), "height"), *values[:4], where=str(p)
-    )
+    cam = _pinhole(_size(w, str(p), "width"), _size(h, str(p), "height"), *values[:4], where=str(p))
     return Calibration(cam, tuple(values[4:]), str(p))
 
 
@@ -385,7 +383,9 @@ def read_colmap_images(path: str | Path) -> list[ColmapImage]:
         if expect_points and len(tok) != 10:
             expect_points = False
             if not _is_points_line(tok):
-                raise SourceError(f"{where}: expected a line of 2D points 'X Y POINT3D_ID ...', got {line[:80]!r}")
+                raise SourceError(
+                    f"{where}: expected a line of 2D points 'X Y POINT3D_ID ...', got {line[:80]!r}"
+                )
             continue
         if not tok:
             continue
@@ -396,7 +396,9 @@ def read_colmap_images(path: str | Path) -> list[ColmapImage]:
         try:
             image_id, camera_id = int(tok[0]), int(tok[8])
         except ValueError:
-            raise SourceError(f"{where}: IMAGE_ID and CAMERA_ID must be integers, got {tok[0]!r}, {tok[8]!r}") from None
+            raise SourceError(
+                f"{where}: IMAGE_ID and CAMERA_ID must be integers, got {tok[0]!r}, {tok[8]!r}"
+            ) from None
         try:
             vals = np.array([float(t) for t in tok[1:8]])
         except ValueError:
@@ -455,7 +457,9 @@ def intrinsics_from_fov(width: int, height: int, fov_deg: float) -> CameraIntrin
 class ResizeConfig:
     """Resize of the long side and centre crop (section ``resize`` of each image source)."""
 
-    long_side: int = setting(0, "Resize the long image side to this many pixels (0 = keep; the reference: 512).")
+    long_side: int = setting(
+        0, "Resize the long image side to this many pixels (0 = keep; the reference: 512)."
+    )
     multiple: int = setting(16, "After resizing, centre-crop both sides to a multiple of this (pixels).")
     reference_principal_point: bool = setting(
         False,
@@ -553,7 +557,12 @@ class ImageTransform:
         self._maps: tuple[np.ndarray, np.ndarray] | None = None
         if undistort and calibration.is_distorted:
             self._maps = cv2.initUndistortRectifyMap(
-                cam.K(), np.array(calibration.distortion), None, cam.K(), (cam.width, cam.height), cv2.CV_32FC1
+                cam.K(),
+                np.array(calibration.distortion),
+                None,
+                cam.K(),
+                (cam.width, cam.height),
+                cv2.CV_32FC1,
             )
         self.plan = plan_resize(cam.width, cam.height, resize)
         self.camera = cam if self.plan is None else self.plan.intrinsics(cam)

@@ -44,11 +44,11 @@ from fslam.sources.calibration import (
 from fslam.sources.errors import SourceError
 from fslam.sources.images import (
     IMAGE_SUFFIXES,
-    RGB_ONLY_DEPTH_UNITS_PER_M,
     ImageFrame,
     IndexedReader,
     check_increasing,
     check_size,
+    frame_depth_units,
     list_images,
     load_calibration,
     read_depth_image,
@@ -74,19 +74,26 @@ class FunGraph3DConfig:
     """Settings of the FunGraph3D reader (section ``source.fungraph3d``)."""
 
     images: FunGraph3DImages = setting(
-        FunGraph3DImages.AUTO, "Image folder: rgb (with depth and COLMAP poses), rgb_SLAM, or auto (rgb when present)."
+        FunGraph3DImages.AUTO,
+        "Image folder: rgb (with depth and COLMAP poses), rgb_SLAM, or auto (rgb when present).",
     )
     calibration: str = setting(
-        "", "Calibration file (.yaml, .pincam, cameras.txt); empty = the sequence's cameras.txt, else its *calib*.yaml."
+        "",
+        "Calibration file (.yaml, .pincam, cameras.txt); empty = the sequence's cameras.txt, else its *calib*.yaml.",
     )
     colmap_half_pixel: bool = setting(
-        False, "Subtract 0.5 px from COLMAP cx, cy (COLMAP's pixel centres are at +0.5; the reference uses them as is)."
+        False,
+        "Subtract 0.5 px from COLMAP cx, cy (COLMAP's pixel centres are at +0.5; the reference uses them as is).",
     )
     fps: float = setting(30.0, "Frame rate of frame_<n> numbers and of index stamps (frames per second).")
     use_depth: bool = setting(True, "Read depth/ (16-bit PNG) with the rgb/ images when it is there.")
     depth_units_per_m: float = setting(1000.0, "Depth PNG units per metre (FunGraph3D: millimetres).")
-    undistort: bool = setting(True, "Undistort images whose calibration has distortion (COLMAP OPENCV model).")
-    drop_frames_without_pose: bool = setting(False, "Drop frames that images.txt has no pose for (else GT is None).")
+    undistort: bool = setting(
+        True, "Undistort images whose calibration has distortion (COLMAP OPENCV model)."
+    )
+    drop_frames_without_pose: bool = setting(
+        False, "Drop frames that images.txt has no pose for (else GT is None)."
+    )
     resize: ResizeConfig = field(default_factory=ResizeConfig)
     stride: int = setting(1, "Use every n-th frame.")
     max_frames: int = setting(0, "Stop after this many frames (0 = all).")
@@ -198,7 +205,9 @@ class FunGraph3DSequence(IndexedReader):
         if cfg.drop_frames_without_pose:
             keep = [k for k in keep if registered[k] is not None]
             if not keep:
-                raise SourceError(f"{self.root}: no image has a pose in images.txt (drop_frames_without_pose)")
+                raise SourceError(
+                    f"{self.root}: no image has a pose in images.txt (drop_frames_without_pose)"
+                )
         keep = keep[:: cfg.stride]
         if cfg.max_frames:
             keep = keep[: cfg.max_frames]
@@ -233,7 +242,9 @@ class FunGraph3DSequence(IndexedReader):
                     )
             return out
         yamls = sorted(
-            p for p in self.sequence_dir.glob("*calib*") if p.suffix.lower() in (".yaml", ".yml") and p.is_file()
+            p
+            for p in self.sequence_dir.glob("*calib*")
+            if p.suffix.lower() in (".yaml", ".yml") and p.is_file()
         )
         if len(yamls) == 1:
             return [read_calibration_yaml(yamls[0])] * len(files)
@@ -311,7 +322,7 @@ class FunGraph3DSequence(IndexedReader):
             stamp_ns=self._stamps[i],
             rgb=rgb,
             depth=depth,
-            depth_units_per_m=self.config.depth_units_per_m if depth is not None else RGB_ONLY_DEPTH_UNITS_PER_M,
+            depth_units_per_m=frame_depth_units(depth, self.config.depth_units_per_m),
             camera=t.camera,
             T_world_cam_gt=None if T is None else np.array(T, copy=True),
             rgb_path=path,

@@ -66,6 +66,7 @@ __all__ = [
     "VideoStamps",
     "check_increasing",
     "check_size",
+    "frame_depth_units",
     "list_images",
     "load_calibration",
     "natural_key",
@@ -200,7 +201,8 @@ class IndexedReader:
         if not idx:
             return None
         return Trajectory.from_poses(
-            np.array([self._stamps[i] for i in idx]), np.stack([self._gt[i] for i in idx])  # type: ignore[misc]
+            np.array([self._stamps[i] for i in idx]),
+            np.stack([self._gt[i] for i in idx]),  # type: ignore[misc]
         )
 
     def attachments(self) -> list[tuple[str, str, bytes]]:
@@ -270,7 +272,9 @@ def list_images(folder: Path, what: str = "image folder") -> list[Path]:
         SourceError: The folder is missing, holds no image, or two images share a stem.
     """
     if not folder.is_dir():
-        raise SourceError(f"{folder}: {'not found' if not folder.exists() else 'not a folder'} (expected {what})")
+        raise SourceError(
+            f"{folder}: {'not found' if not folder.exists() else 'not a folder'} (expected {what})"
+        )
     files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")]
     if not files:
         raise SourceError(f"{folder}: no {'/'.join(s[1:] for s in IMAGE_SUFFIXES)} images ({what})")
@@ -309,6 +313,11 @@ def read_depth_image(path: Path, where: str) -> np.ndarray:
             f"{where}: depth image {path} must be single-channel 16-bit, got {depth.dtype} {depth.shape}"
         )
     return depth
+
+
+def frame_depth_units(depth: np.ndarray | None, units_per_m: float) -> float:
+    """``depth_units_per_m`` of a frame: the source's scale, or the RGB-only placeholder without depth."""
+    return units_per_m if depth is not None else RGB_ONLY_DEPTH_UNITS_PER_M
 
 
 def check_size(img: np.ndarray, cam: CameraIntrinsics, where: str, what: str, path: Path | None) -> None:
@@ -387,12 +396,20 @@ class ImageFolderConfig:
         "or seconds (last number of the name, in seconds).",
     )
     fps: float = setting(30.0, "Frame rate for index and frame_number stamps (frames per second).")
-    depth_dir: str = setting("", "Folder of 16-bit depth PNGs matched to the images by file stem (empty = RGB only).")
+    depth_dir: str = setting(
+        "", "Folder of 16-bit depth PNGs matched to the images by file stem (empty = RGB only)."
+    )
     depth_units_per_m: float = setting(1000.0, "Depth PNG units per metre (1000 = millimetres).")
-    calibration: str = setting("", "Calibration file (.yaml, .pincam or COLMAP cameras.txt); empty = guess from fov_deg.")
-    fov_deg: float = setting(60.0, "Horizontal field of view of the intrinsics guess without calibration (degrees).")
+    calibration: str = setting(
+        "", "Calibration file (.yaml, .pincam or COLMAP cameras.txt); empty = guess from fov_deg."
+    )
+    fov_deg: float = setting(
+        60.0, "Horizontal field of view of the intrinsics guess without calibration (degrees)."
+    )
     undistort: bool = setting(True, "Undistort images when the calibration has distortion coefficients.")
-    groundtruth: str = setting("", "TUM trajectory (timestamp tx ty tz qx qy qz qw, camera-to-world) for ground truth.")
+    groundtruth: str = setting(
+        "", "TUM trajectory (timestamp tx ty tz qx qy qz qw, camera-to-world) for ground truth."
+    )
     gt_max_diff_s: float = setting(0.02, "Largest frame / ground-truth stamp difference (seconds).")
     resize: ResizeConfig = field(default_factory=ResizeConfig)
     stride: int = setting(1, "Use every n-th image.")
@@ -431,7 +448,9 @@ def _match_depth(files: list[Path], depth_dir: Path, where: str) -> list[Path]:
     for k, p in enumerate(files):
         d = by_stem.get(p.stem)
         if d is None:
-            raise SourceError(f"{where}: frame {k} ({p.name}) has no depth image {depth_dir / (p.stem + '.png')}")
+            raise SourceError(
+                f"{where}: frame {k} ({p.name}) has no depth image {depth_dir / (p.stem + '.png')}"
+            )
         out.append(d)
     return out
 
@@ -537,7 +556,7 @@ class ImageFolder(IndexedReader):
             stamp_ns=self._stamps[i],
             rgb=rgb,
             depth=depth,
-            depth_units_per_m=self.config.depth_units_per_m if depth is not None else RGB_ONLY_DEPTH_UNITS_PER_M,
+            depth_units_per_m=frame_depth_units(depth, self.config.depth_units_per_m),
             camera=self._transform.camera,
             T_world_cam_gt=None if T is None else T.copy(),
             rgb_path=path,
@@ -565,11 +584,16 @@ class VideoConfig:
     """Settings of the video file reader (section ``source.video``)."""
 
     stamps: VideoStamps = setting(
-        VideoStamps.CONTAINER, "Stamps: container (presentation times, CAP_PROP_POS_MSEC) or fps (index / fps)."
+        VideoStamps.CONTAINER,
+        "Stamps: container (presentation times, CAP_PROP_POS_MSEC) or fps (index / fps).",
     )
     fps: float = setting(0.0, "Frame rate for fps stamps (0 = the container's frame rate).")
-    calibration: str = setting("", "Calibration file (.yaml, .pincam or COLMAP cameras.txt); empty = guess from fov_deg.")
-    fov_deg: float = setting(60.0, "Horizontal field of view of the intrinsics guess without calibration (degrees).")
+    calibration: str = setting(
+        "", "Calibration file (.yaml, .pincam or COLMAP cameras.txt); empty = guess from fov_deg."
+    )
+    fov_deg: float = setting(
+        60.0, "Horizontal field of view of the intrinsics guess without calibration (degrees)."
+    )
     undistort: bool = setting(True, "Undistort frames when the calibration has distortion coefficients.")
     resize: ResizeConfig = field(default_factory=ResizeConfig)
     stride: int = setting(1, "Use every n-th frame.")
@@ -649,7 +673,9 @@ class VideoFile(IndexedReader):
             cap = cv2.VideoCapture(str(self.path))
         if not cap.isOpened():
             cap.release()
-            raise SourceError(f"{self.path}: cannot open the video (not a video OpenCV's FFmpeg back end reads)")
+            raise SourceError(
+                f"{self.path}: cannot open the video (not a video OpenCV's FFmpeg back end reads)"
+            )
         return cap
 
     @property

@@ -2,19 +2,19 @@
 the Functional-SLAM ``rgb_SLAM/`` layout.
 
 A sequence folder ``<split>/<visit>/<video>/`` (OpenFunGraph) or ``<visit>/<video>/`` (toolkit) holds one
-of these image folders, picked in this order by ``images = "auto"``:
+of these image folders, tried in this order by ``images = "auto"`` (depth folders hold 16-bit PNGs in
+millimetres; ``highres_depth`` and ``hires_depth`` stand in for each other):
 
-=============== ============================= ============================ =========================================
-images          depth (16-bit PNG, mm)        per-frame intrinsics         trajectory (``trajectory = "auto"``)
-=============== ============================= ============================ =========================================
-``wide/``       ``highres_depth/``            ``wide_intrinsics/``         ``lowres_wide.traj``, ``lowres_poses.traj``
-``hires_wide/`` ``hires_depth/``              ``hires_wide_intrinsics/``   ``hires_poses.traj``, then the lowres ones
-``lowres_wide/`` ``lowres_depth/``            ``lowres_wide_intrinsics/``  ``lowres_poses.traj``, ``lowres_wide.traj``
-``rgb_SLAM/``   none (RGB only)               none                         ``lowres_wide.traj``, ``hires_poses.traj``
-=============== ============================= ============================ =========================================
+* ``wide/`` with ``highres_depth/``, ``wide_intrinsics/``, and ``lowres_wide.traj`` or
+  ``lowres_poses.traj`` (OpenFunGraph);
+* ``hires_wide/`` with ``hires_depth/``, ``hires_wide_intrinsics/``, and ``hires_poses.traj`` (else the
+  lowres trajectories) (toolkit);
+* ``lowres_wide/`` with ``lowres_depth/``, ``lowres_wide_intrinsics/``, and ``lowres_poses.traj`` or
+  ``lowres_wide.traj`` (toolkit);
+* ``rgb_SLAM/``, RGB only, with ``lowres_wide.traj``, ``hires_poses.traj`` or ``lowres_poses.traj``
+  (Functional-SLAM).
 
-(``highres_depth`` and ``hires_depth`` stand in for each other.) The image folder itself may be given;
-its parent is then the sequence folder.
+The image folder itself may be given; its parent is then the sequence folder.
 
 * **Stamps**: image names are ``<video>_<seconds>.png``; ``stamps = "auto"`` uses those seconds when every
   name has them, else ``index / fps`` (the reference's ``RGBFiles``, fps 30).
@@ -38,6 +38,7 @@ from __future__ import annotations
 import bisect
 import csv
 import enum
+import itertools
 import re
 from dataclasses import dataclass, field
 from decimal import Decimal, InvalidOperation
@@ -61,11 +62,11 @@ from fslam.sources.calibration import (
 from fslam.sources.errors import SourceError
 from fslam.sources.images import (
     IMAGE_SUFFIXES,
-    RGB_ONLY_DEPTH_UNITS_PER_M,
     ImageFrame,
     IndexedReader,
     check_increasing,
     check_size,
+    frame_depth_units,
     list_images,
     load_calibration,
     read_depth_image,
@@ -132,13 +133,17 @@ class _Layout:
 
 
 _LAYOUTS: dict[str, _Layout] = {
-    "wide": _Layout(("highres_depth", "hires_depth"), "wide_intrinsics", ("lowres_wide.traj", "lowres_poses.traj")),
+    "wide": _Layout(
+        ("highres_depth", "hires_depth"), "wide_intrinsics", ("lowres_wide.traj", "lowres_poses.traj")
+    ),
     "hires_wide": _Layout(
         ("hires_depth", "highres_depth"),
         "hires_wide_intrinsics",
         ("hires_poses.traj", "lowres_wide.traj", "lowres_poses.traj"),
     ),
-    "lowres_wide": _Layout(("lowres_depth",), "lowres_wide_intrinsics", ("lowres_poses.traj", "lowres_wide.traj")),
+    "lowres_wide": _Layout(
+        ("lowres_depth",), "lowres_wide_intrinsics", ("lowres_poses.traj", "lowres_wide.traj")
+    ),
     "rgb_SLAM": _Layout((), None, ("lowres_wide.traj", "hires_poses.traj", "lowres_poses.traj")),
 }
 
@@ -148,27 +153,37 @@ class SceneFun3DConfig:
     """Settings of the SceneFun3D reader (section ``source.scenefun3d``)."""
 
     images: SceneFun3DImages = setting(
-        SceneFun3DImages.AUTO, "Image folder: wide, hires_wide, lowres_wide, rgb_SLAM, or auto (first present)."
+        SceneFun3DImages.AUTO,
+        "Image folder: wide, hires_wide, lowres_wide, rgb_SLAM, or auto (first present).",
     )
     trajectory: SceneFun3DTrajectory = setting(
-        SceneFun3DTrajectory.AUTO, "Ground-truth .traj file, none, or auto (by image folder; see docs/sources.md)."
+        SceneFun3DTrajectory.AUTO,
+        "Ground-truth .traj file, none, or auto (by image folder; see docs/sources.md).",
     )
     calibration: str = setting(
-        "", "Calibration file (.yaml or .pincam); empty = per-frame .pincam, else the sequence's *.pincam / *calib*.yaml."
+        "",
+        "Calibration file (.yaml or .pincam); empty = per-frame .pincam, else the sequence's *.pincam / *calib*.yaml.",
     )
     stamps: SceneFun3DStamps = setting(
-        SceneFun3DStamps.AUTO, "Stamps: filename (<video>_<seconds>), index (index / fps), or auto (filename if all have it)."
+        SceneFun3DStamps.AUTO,
+        "Stamps: filename (<video>_<seconds>), index (index / fps), or auto (filename if all have it).",
     )
     fps: float = setting(30.0, "Frame rate of index stamps (frames per second).")
     use_depth: bool = setting(True, "Read the depth folder of the image folder when it is there.")
     depth_units_per_m: float = setting(1000.0, "Depth PNG units per metre (SceneFun3D: millimetres).")
     pose_decimals: int = setting(3, "Decimals at which a frame stamp and a trajectory stamp count as equal.")
-    interp_max_gap_s: float = setting(0.2, "Interpolate only between poses this close to the frame (seconds).")
-    drop_frames_without_pose: bool = setting(False, "Drop frames without a ground-truth pose (else GT is None).")
+    interp_max_gap_s: float = setting(
+        0.2, "Interpolate only between poses this close to the frame (seconds)."
+    )
+    drop_frames_without_pose: bool = setting(
+        False, "Drop frames without a ground-truth pose (else GT is None)."
+    )
     sky_direction: SkyDirection = setting(
         SkyDirection.UP, "Sky direction of the stored images: up (as stored), left, right, down, or metadata."
     )
-    metadata_csv: str = setting("", "metadata.csv for sky_direction = metadata (empty = search the split folder).")
+    metadata_csv: str = setting(
+        "", "metadata.csv for sky_direction = metadata (empty = search the split folder)."
+    )
     undistort: bool = setting(True, "Undistort images when the calibration has distortion coefficients.")
     resize: ResizeConfig = field(default_factory=ResizeConfig)
     stride: int = setting(1, "Use every n-th frame.")
@@ -234,7 +249,7 @@ def read_traj(path: str | Path) -> Trajectory:
     if not rows:
         raise SourceError(f"{p}: no poses listed")
     rows.sort(key=lambda r: r[0])
-    for a, b in zip(rows, rows[1:], strict=False):
+    for a, b in itertools.pairwise(rows):
         if a[0] == b[0]:
             raise SourceError(f"{b[2]}: stamp {b[0]} ns is also at {a[2]}")
     return Trajectory.from_poses(np.array([r[0] for r in rows]), np.stack([r[1] for r in rows]))
@@ -285,7 +300,10 @@ class _PoseLookup:
 
 # rotation flag, and R_new_old of the camera frame (x right, y down, z forward).
 _SKY: dict[SkyDirection, tuple[int, np.ndarray]] = {
-    SkyDirection.LEFT: (cv2.ROTATE_90_CLOCKWISE, np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])),
+    SkyDirection.LEFT: (
+        cv2.ROTATE_90_CLOCKWISE,
+        np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+    ),
     SkyDirection.RIGHT: (
         cv2.ROTATE_90_COUNTERCLOCKWISE,
         np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
@@ -333,9 +351,13 @@ def _sky_from_metadata(path: Path, video_id: str) -> SkyDirection:
             try:
                 sky = SkyDirection(value)
             except ValueError:
-                raise SourceError(f"{path}:{lineno}: sky direction {row[col]!r} is not Up, Down, Left or Right") from None
+                raise SourceError(
+                    f"{path}:{lineno}: sky direction {row[col]!r} is not Up, Down, Left or Right"
+                ) from None
             if sky is SkyDirection.METADATA:
-                raise SourceError(f"{path}:{lineno}: sky direction {row[col]!r} is not Up, Down, Left or Right")
+                raise SourceError(
+                    f"{path}:{lineno}: sky direction {row[col]!r} is not Up, Down, Left or Right"
+                )
             return sky
     raise SourceError(f"{path}: video {video_id} is not listed")
 
@@ -449,7 +471,10 @@ class SceneFun3DSequence(IndexedReader):
         if cfg.metadata_csv:
             path = Path(cfg.metadata_csv)
         else:
-            candidates = [self.sequence_dir.parent.parent / "metadata.csv", self.sequence_dir.parent / "metadata.csv"]
+            candidates = [
+                self.sequence_dir.parent.parent / "metadata.csv",
+                self.sequence_dir.parent / "metadata.csv",
+            ]
             found = [c for c in candidates if c.is_file()]
             if not found:
                 raise SourceError(
@@ -471,12 +496,16 @@ class SceneFun3DSequence(IndexedReader):
             for k, p in enumerate(files):
                 pincam = folder / f"{p.stem}.pincam"
                 if not pincam.is_file():
-                    raise SourceError(f"{self.image_dir}: frame {k} ({p.name}) has no intrinsics file {pincam}")
+                    raise SourceError(
+                        f"{self.image_dir}: frame {k} ({p.name}) has no intrinsics file {pincam}"
+                    )
                 out.append(read_pincam(pincam))
             return out
         pincams = sorted(p for p in self.sequence_dir.glob("*.pincam") if p.is_file())
         yamls = sorted(
-            p for p in self.sequence_dir.glob("*calib*") if p.suffix.lower() in (".yaml", ".yml") and p.is_file()
+            p
+            for p in self.sequence_dir.glob("*calib*")
+            if p.suffix.lower() in (".yaml", ".yml") and p.is_file()
         )
         if len(pincams) == 1:
             return [read_pincam(pincams[0])] * len(files)
@@ -532,7 +561,9 @@ class SceneFun3DSequence(IndexedReader):
                 self._transforms.pop(next(iter(self._transforms)))
             first = ImageTransform(calib, ResizeConfig(), undistort=self.config.undistort)
             rotated, _ = sky_rotation(self.sky, calib.camera)
-            second = ImageTransform(Calibration(rotated, (), calib.source), self.config.resize, undistort=False)
+            second = ImageTransform(
+                Calibration(rotated, (), calib.source), self.config.resize, undistort=False
+            )
             t = (first, second)
             self._transforms[key] = t
         return t
@@ -607,7 +638,7 @@ class SceneFun3DSequence(IndexedReader):
             stamp_ns=self._stamps[i],
             rgb=rgb,
             depth=depth,
-            depth_units_per_m=self.config.depth_units_per_m if depth is not None else RGB_ONLY_DEPTH_UNITS_PER_M,
+            depth_units_per_m=frame_depth_units(depth, self.config.depth_units_per_m),
             camera=second.camera,
             T_world_cam_gt=None if T is None else T.copy(),
             rgb_path=path,

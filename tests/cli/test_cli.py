@@ -45,19 +45,15 @@ def test_unknown_source_is_a_clear_error(cli: Callable[..., CliResult], tmp_path
 
 
 def test_demo_records_replays_diffs_and_views(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
-    """The demo's unchanged replay is identical and its changed replay differs from a later frame on."""
-    from fslam.demo import run_demo
+    """The demo's unchanged replay is identical; its changed replay differs only downstream of the change."""
+    from fslam.demo import TINY_SETTINGS, run_demo
 
-    report = run_demo(tmp_path / "demo")
+    report = run_demo(tmp_path / "demo", settings=TINY_SETTINGS)
     assert report.same.identical
-    assert (
-        not report.changed.identical
-        and report.changed.first_frame is not None
-        and report.changed.first_frame > 0
-    )
-    assert {c.topic for c in report.changed.differing()} <= {"/track/result", "/track/T_world_cam"}
-    assert report.rrd.exists()
-    second = cli("demo", "--out", tmp_path / "demo")
+    assert not report.changed.identical and report.changed.first_frame is not None
+    assert {c.topic.split("/")[1] for c in report.changed.differing()} <= {"loop", "optimize"}
+    assert report.rrd.exists() and "optimized" in report.evaluation.ate
+    second = cli("demo", "--out", tmp_path / "demo", "--tiny")
     assert second.exit_code == 0 and "run-002" in second.stdout
 
 
