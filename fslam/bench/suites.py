@@ -18,6 +18,8 @@ __all__ = ["SUITES", "BenchError", "environment", "run_suite", "write_results"]
 #: Suite name → "module:function"; the function takes (out_dir, quick, say) and returns the result dir.
 SUITES: dict[str, str] = {
     "log": "fslam.bench.log_suite:run",
+    "geometry": "fslam.bench.geometry_suite:run_geometry",
+    "world": "fslam.bench.geometry_suite:run_world",
 }
 
 

@@ -102,7 +102,7 @@ class _Engine:
         cfg: Any,
         run_stages: Sequence[StageSpec],
         cassette: Cassette,
-        writer: LogWriter,
+        writer: LogWriter | None,
         *,
         live: bool,
     ) -> None:
@@ -130,6 +130,9 @@ class _Engine:
 
     def step(self, frame: int, stamp_ns: int, available: dict[str, Any]) -> None:
         """Run the recomputed stages on one frame; ``available`` holds the recorded inputs."""
+        writer = self.writer
+        if writer is None:
+            raise PipelineError("the engine has no log writer")
         delivered = self.pending.pop(frame, {})
         for spec, stage, rng in zip(self.specs, self.stages, self.rngs, strict=True):
             inputs = (
@@ -159,7 +162,7 @@ class _Engine:
                         f"{msg.stamp_ns}, expected {frame} / {stamp_ns}"
                     )
                 msgs.freeze_arrays(msg)  # live outputs are read-only, exactly like decoded ones
-                self.writer.write(topic, msg, stage=spec.name)
+                writer.write(topic, msg, stage=spec.name)
                 available[topic] = msg
                 if topic in self.feedback_topics:
                     at = int(getattr(msg, "apply_at_frame", frame + 1))
@@ -172,10 +175,10 @@ class _Engine:
             entries = self.cassette.take(spec.name)
             if entries:
                 rec = msgs.CassetteRecord(frame, stamp_ns, spec.name, entries)
-                self.writer.write(f"/{spec.name}/cassette", rec, stage=spec.name)
+                writer.write(f"/{spec.name}/cassette", rec, stage=spec.name)
             if self.write_timing:
                 timing = msgs.StageTiming(frame, stamp_ns, spec.name, dt, not self.live)
-                self.writer.write(f"/{spec.name}/timing", timing, stage=spec.name)
+                writer.write(f"/{spec.name}/timing", timing, stage=spec.name)
 
 
 def resolve_record_config(
@@ -239,16 +242,23 @@ def record(
             + [t for s in pipeline.stages for t in stage_topics(s)]
         ),
     )
-    writer = LogWriter(out, info, cfg.log)
     cassette = Cassette(mode, secrets=_secrets_of(cfg))
+    try:
+        # Stages are built before the log is created: a back end that cannot start leaves no file.
+        engine = _Engine(pipeline, cfg, pipeline.stages, cassette, None, live=True)
+    except BaseException:
+        close = getattr(source, "close", None)
+        if close is not None:
+            close()
+        raise
+    writer = LogWriter(out, info, cfg.log)
+    engine.writer = writer
     status = "complete"
     n = 0
-    engine: _Engine | None = None
     try:
         _config_attachment(writer, cfg)
         for name, media_type, data in source.attachments():
             writer.add_attachment(name, media_type, data)
-        engine = _Engine(pipeline, cfg, pipeline.stages, cassette, writer, live=True)
         total = _total(source, cfg.run.max_frames)
         last_stamp: int | None = None
         for item in source.frames():
@@ -293,7 +303,7 @@ def record(
     if getattr(source, "stop_reason", ""):
         status = "stopped"  # a live source ended on Ctrl-C after its last complete frame
     writer.close({"frames": str(n), "status": status})
-    wall = {} if engine is None else {k: v / 1e9 for k, v in engine.wall_ns.items()}
+    wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(Path(out), n, status, stages, wall)
 
 
@@ -389,15 +399,15 @@ def replay(
     kept_outputs = {SENSOR_TOPIC, *source_spec.outputs, *[t for s in kept for t in s.outputs]}
     for s in rerun:
         read_topics |= (set(s.inputs) if s.inputs else kept_outputs) & kept_outputs
+    engine = _Engine(pipeline, cfg, rerun, cassette, None, live=False)
     writer = LogWriter(out_path, run_info, cfg.log)
+    engine.writer = writer
     n = 0
     status = "complete"
-    engine: _Engine | None = None
     try:
         _config_attachment(writer, cfg)
         if standalone:
             _copy_channels(parent, writer, exclude=set(owned) | {"config.toml"})
-        engine = _Engine(pipeline, cfg, rerun, cassette, writer, live=False)
         total = _frame_count(parent)
         for bundle in _frames(parent, read_topics):
             available = {t: m for t, m in bundle.messages.items() if t != FRAME_TOPIC}
@@ -412,7 +422,7 @@ def replay(
         writer.close({"frames": str(n), "status": f"error: {exc}"})
         raise
     writer.close({"frames": str(n), "status": status})
-    wall = {} if engine is None else {k: v / 1e9 for k, v in engine.wall_ns.items()}
+    wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(out_path, n, status, stages, wall)
 
 

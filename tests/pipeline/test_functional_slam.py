@@ -175,3 +175,21 @@ def test_repetitive_world_drifts_and_loop_closure_lowers_ate(tmp_path: Path) -> 
     assert loop_mm < 0.7 * odo_mm, (loop_mm, odo_mm)
     refused = [d for s in log.read_topic("/optimize/loops") for d in s.decisions if not d.added]
     assert refused, "the repetitive world should propose loops the gate refuses"
+
+
+@pytest.mark.parametrize(
+    ("setting", "needle"),
+    [
+        ('track.backbone="mast3r"', "mast3r_slam"),
+        ('perceive.tagger="ram++"', "recognize-anything"),
+        ('perceive.segmenter="sam3"', "sam3"),
+    ],
+)
+def test_unavailable_model_backends_say_what_to_install(
+    tmp_path: Path, cli: Callable[..., CliResult], setting: str, needle: str
+) -> None:
+    """Back ends that need weights fail at once with one line naming what to install; no log is left."""
+    out = tmp_path / "x.mcap"
+    r = cli("record", "synthetic-tiny", "-o", out, "--set", setting)
+    assert r.exit_code == 1 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
