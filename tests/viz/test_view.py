@@ -65,3 +65,31 @@ def test_view_writes_a_verified_recording(
     assert "/world/trajectory/ground_truth:LineStrips3D:strips" in traj.column_names
     # refuses to overwrite
     assert cli("view", demo, "-o", rrd).exit_code == 1
+
+
+def test_view_shows_detections_decisions_and_llm(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
+    """On a functional-SLAM run the recording holds one 2D box per detection, the loop and relation
+    decisions as text logs, and the LLM exchanges."""
+    from rerun.chunk import RrdReader
+
+    run = tmp_path / "tiny.mcap"
+    assert cli("record", "synthetic-tiny", "-o", run).exit_code == 0
+    rrd = tmp_path / "tiny.rrd"
+    assert cli("view", run, "-o", rrd).exit_code == 0
+    store = RrdReader(rrd).stream().collect()
+    det = store.reader(index="frame", contents="/world/camera/image/detections").to_arrow_table()
+    col = "/world/camera/image/detections:Boxes2D:half_sizes"
+    boxes = {
+        f: (len(v) if v is not None else 0)
+        for f, v in zip(det.column("frame").to_pylist(), det.column(col).to_pylist(), strict=True)
+    }
+    expected = {
+        d.frame: len(d.detections) for d in open_log(run).read_topic("/perceive/detections") if d.detections
+    }
+    assert expected and all(boxes.get(f) == n for f, n in expected.items())
+    logs = store.reader(index="frame", contents="/logs/**").to_arrow_table()
+    assert "/logs/loop/verification:TextLog:text" in logs.column_names
+    assert "/logs/perceive/tags:TextLog:text" in logs.column_names
+    llm = store.reader(index="frame", contents="/llm/**").to_arrow_table()
+    docs = [d for d in llm.column("/llm/exchanges:TextDocument:text").to_pylist() if d]
+    assert docs and "scene_classify" in docs[0][0]
