@@ -405,7 +405,7 @@ def _markdown(r: dict[str, Any]) -> str:
         "",
         "## Write and read throughput",
         "",
-        "| compression | rgb | file MB | payload MB | write frames/s | write payload MB/s | read payload MB/s | stage-thread ms/frame (mean / p95) |",
+        "| compression | rgb | file MB | payload MB | write frames/s | write payload MB/s | read payload MB/s | write calls ms/frame, flat out (mean / p95) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for w in r["write"]:
@@ -417,6 +417,9 @@ def _markdown(r: dict[str, Any]) -> str:
     lines += [
         "",
         "## Recording overhead on the stage thread (default settings: zstd, raw rgb)",
+        "",
+        "The last column is the time the producer spends in the write calls when it writes as fast as it can, so "
+        "it includes waiting on a full writer queue (PNG encoding cannot keep up with 30 Hz; raw can). ",
         "",
         "A stand-in stage spends 33 ms per frame, either computing on one core with numpy (`cpu`) or waiting "
         "(`wait`, like a GPU kernel or an HTTP call); the same loop then also records every frame. Runs "
