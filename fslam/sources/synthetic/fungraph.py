@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from fslam.graph import ply as graph_ply
+from fslam.graph.errors import GraphError
 from fslam.msgs.base import Role
 from fslam.sources.synthetic.errors import SyntheticError
 from fslam.sources.synthetic.scene import Scene
@@ -108,26 +110,6 @@ class FunGraphGT:
         raise SyntheticError(f"no annotation record with annot_id {annot_id!r}")
 
 
-_PLY_TYPES = {
-    "char": "i1",
-    "int8": "i1",
-    "uchar": "u1",
-    "uint8": "u1",
-    "short": "i2",
-    "int16": "i2",
-    "ushort": "u2",
-    "uint16": "u2",
-    "int": "i4",
-    "int32": "i4",
-    "uint": "u4",
-    "uint32": "u4",
-    "float": "f4",
-    "float32": "f4",
-    "double": "f8",
-    "float64": "f8",
-}
-
-
 def write_ply(path: Path, points_m: np.ndarray, rgb: np.ndarray) -> None:
     """Write a binary little-endian PLY point cloud (float x y z, uchar red green blue)."""
     n = len(points_m)
@@ -147,53 +129,11 @@ def write_ply(path: Path, points_m: np.ndarray, rgb: np.ndarray) -> None:
 
 
 def read_ply_xyz(path: Path) -> np.ndarray:
-    """The (N, 3) float64 vertex positions of a PLY file (ascii or binary, vertex element first)."""
-    path = Path(path)
+    """The (N, 3) float64 vertex positions of a PLY file (:func:`fslam.graph.ply.read_ply_xyz`)."""
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise SyntheticError(f"{path}: cannot read PLY: {exc.strerror}") from None
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise SyntheticError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
-    body_start = data.index(b"\n", end) + 1
-    lines = data[:end].decode("ascii", errors="replace").splitlines()
-    fmt = None
-    elements: list[tuple[str, int, list[tuple[str, str]]]] = []
-    for line in lines[1:]:
-        parts = line.split()
-        if not parts or parts[0] in ("comment", "obj_info"):
-            continue
-        if parts[0] == "format":
-            fmt = parts[1]
-        elif parts[0] == "element":
-            elements.append((parts[1], int(parts[2]), []))
-        elif parts[0] == "property" and elements:
-            if parts[1] == "list":
-                elements[-1][2].append(("list", parts[-1]))
-            else:
-                elements[-1][2].append((parts[1], parts[2]))
-    if not elements or elements[0][0] != "vertex":
-        raise SyntheticError(f"{path}: the first PLY element must be 'vertex'")
-    _, count, props = elements[0]
-    names = [p[1] for p in props]
-    if any(t == "list" for t, _ in props) or not {"x", "y", "z"} <= set(names):
-        raise SyntheticError(f"{path}: the vertex element needs scalar x, y, z properties")
-    if fmt == "ascii":
-        rows = data[body_start:].decode("ascii").split("\n")[:count]
-        arr = np.array([[float(v) for v in r.split()[: len(names)]] for r in rows], dtype=np.float64)
-        return arr[:, [names.index("x"), names.index("y"), names.index("z")]]
-    if fmt not in ("binary_little_endian", "binary_big_endian"):
-        raise SyntheticError(f"{path}: unsupported PLY format {fmt!r}")
-    endian = "<" if fmt == "binary_little_endian" else ">"
-    try:
-        dtype = np.dtype([(name, endian + _PLY_TYPES[t]) for t, name in props])
-    except KeyError as exc:
-        raise SyntheticError(f"{path}: unknown PLY property type {exc.args[0]!r}") from None
-    if len(data) - body_start < count * dtype.itemsize:
-        raise SyntheticError(f"{path}: truncated PLY ({count} vertices announced)")
-    rec = np.frombuffer(data, dtype=dtype, count=count, offset=body_start)
-    return np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
+        return graph_ply.read_ply_xyz(path)
+    except GraphError as exc:
+        raise SyntheticError(str(exc)) from None
 
 
 def export_fungraph(
