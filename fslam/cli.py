@@ -425,16 +425,15 @@ def eval_(
         ev = evaluate_log(open_log(log), cfg)
         if tum_out is not None:
             tum_out.mkdir(parents=True, exist_ok=True)
-            for name, traj in (
-                ("estimate", ev.trajectories.optimized),
-                ("odometry", ev.trajectories.odometry),
-            ):
-                target = tum_out / f"{log.stem}.{name}.txt"
+            files = [("estimate", ev.trajectories.optimized), ("odometry", ev.trajectories.odometry)]
+            if ev.trajectories.ground_truth is not None:
+                files.append(("groundtruth", ev.trajectories.ground_truth))
+            targets = [(tum_out / f"{log.stem}.{name}.txt", name, traj) for name, traj in files]
+            for target, _, _ in targets:
                 if target.exists():
                     raise FslamError(f"{target}: exists; choose another --tum-out")
+            for target, name, traj in targets:
                 write_tum_trajectory(target, traj, header=f"{name} of {log.name} ({ev.frames.value})")
-            if ev.trajectories.ground_truth is not None:
-                write_tum_trajectory(tum_out / f"{log.stem}.groundtruth.txt", ev.trajectories.ground_truth)
     except FslamError as exc:
         raise _fail(exc) from None
     if json_:

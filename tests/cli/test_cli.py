@@ -92,3 +92,25 @@ def test_replay_recipe_by_name_from_replays(tmp_path: Path, cli: Callable[..., C
         np.testing.assert_array_equal(track.T_world_cam, frame.T_world_cam_gt)
     drifted = open_log(run).read_topic("/track/result")[-1].T_world_cam
     assert not np.array_equal(drifted, log.read_topic("/sensor")[-1].T_world_cam_gt)
+
+
+def test_eval_prints_ate_and_writes_tum_files(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
+    """fslam eval reports loop-closed and odometry ATE; --tum-out writes three TUM files once, never twice."""
+    from fslam.eval.ate import read_tum_trajectory
+
+    run = tmp_path / "run.mcap"
+    assert cli("record", "demo", "-o", run, "--frames", "20").exit_code == 0
+    r = cli("eval", run, "--json", "--tum-out", tmp_path / "tum")
+    assert r.exit_code == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert set(res["ate"]) == {"optimized", "odometry"} and res["ate"]["odometry"]["n_pairs"] > 2
+    est = read_tum_trajectory(tmp_path / "tum" / "run.estimate.txt")
+    gt = read_tum_trajectory(tmp_path / "tum" / "run.groundtruth.txt")
+    assert len(est) == len(gt) == res["ate"]["odometry"]["n_pairs"]
+    again = cli("eval", run, "--tum-out", tmp_path / "tum")
+    assert again.exit_code == 1 and "exists" in again.stderr
+    out = tmp_path / "traj.txt"
+    assert cli("export", "trajectory", run, "-o", out).exit_code == 0
+    assert len(read_tum_trajectory(out)) == len(est)
+    g = cli("export", "graph", run, "-o", tmp_path / "g.json")
+    assert g.exit_code == 1 and "no /map/graph" in g.stderr
