@@ -360,7 +360,8 @@ def view(
 
     target = output or log.with_suffix(".rrd")
     try:
-        r = write_rrd(open_log(log), target, image_every=every)
+        with _progress(f"view {target.name}") as update:
+            r = write_rrd(open_log(log), target, image_every=every, progress=update)
     except FslamError as exc:
         raise _fail(exc) from None
     out.print(f"wrote {r.path}: {r.frames} frames, {r.images} images (open with `rerun {r.path}`)")

@@ -9,6 +9,7 @@ differ between writes (rerun assigns fresh chunk ids), which ``rerun rrd compare
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -80,13 +81,20 @@ def _translation_quat(T: np.ndarray) -> tuple[list[float], list[float]]:
     return [float(v) for v in T[:3, 3]], [float(v) for v in matrix_to_quat_xyzw(T[:3, :3])]
 
 
-def write_rrd(log: Log, out: str | Path, *, image_every: int = 1) -> ViewResult:
+def write_rrd(
+    log: Log,
+    out: str | Path,
+    *,
+    image_every: int = 1,
+    progress: Callable[[int, int | None], None] | None = None,
+) -> ViewResult:
     """Write ``log`` as an .rrd recording.
 
     Args:
         log: The opened log.
         out: Output .rrd path (must not exist).
         image_every: Log every N-th RGB / depth image (poses are logged for every frame).
+        progress: Called with (frames done, total or None).
     """
     import rerun as rr
     import rerun.blueprint as rrb
@@ -117,6 +125,7 @@ def write_rrd(log: Log, out: str | Path, *, image_every: int = 1) -> ViewResult:
         "/optimize/loops",
     )
     wanted = [t for t in layers if t in topics]
+    total = next((c.count for c in log.channels() if c.topic == "/source/frame"), None)
     rec.log(
         "/world/camera/image/detections",
         rr.AnnotationContext(
@@ -201,6 +210,8 @@ def write_rrd(log: Log, out: str | Path, *, image_every: int = 1) -> ViewResult:
                 rr.LineStrips3D([track_traj], colors=[[230, 120, 30]], radii=0.005),
             )
         n_frames += 1
+        if progress is not None:
+            progress(n_frames, total)
     rec.disconnect()
     return ViewResult(out_path, n_frames, n_images, recording_id)
 
