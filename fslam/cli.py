@@ -584,20 +584,34 @@ def config(
 
 @app.command()
 def bench(
-    suite: Annotated[str, typer.Argument(help="Benchmark suite: log.")],
+    suite: Annotated[
+        str,
+        typer.Argument(
+            help="Suite: log, geometry, world, synthetic, quick, eval, or a suite TOML (benchmarks/suites/<name>.toml or a path)."
+        ),
+    ],
     out_dir: Annotated[Path, typer.Option("--out", help="Results directory.")] = Path("benchmarks/results"),
     quick: Annotated[bool, typer.Option("--quick", help="Fewer frames and repetitions (smoke run).")] = False,
 ) -> None:
-    """Run a benchmark suite and write its results table under benchmarks/results/<suite>/.
+    """Run a benchmark suite and write its results (README.md tables, results.json, plots) under --out/<suite>/.
 
-    [bold]Example[/]
+    [bold]Examples[/]
 
       fslam bench log
+
+      fslam bench synthetic
+
+      fslam bench benchmarks/suites/quick.toml --out /tmp/bench
     """
     from fslam.bench import run_suite
 
     try:
-        path = run_suite(suite, out_dir, quick=quick, say=out.print)
+        with _progress(f"bench {Path(suite).stem}") as update:
+
+            def progress(done: int, total: int | None, label: str = "") -> None:
+                update(done, total)
+
+            path = run_suite(suite, out_dir, quick=quick, say=out.print, progress=progress)
     except FslamError as exc:
         raise _fail(exc) from None
     out.print(f"results in {path}")

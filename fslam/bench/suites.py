@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 import json
 import os
 import platform
@@ -20,6 +21,9 @@ SUITES: dict[str, str] = {
     "log": "fslam.bench.log_suite:run",
     "geometry": "fslam.bench.geometry_suite:run_geometry",
     "world": "fslam.bench.geometry_suite:run_world",
+    "synthetic": "fslam.bench.eval_suite:synthetic",
+    "quick": "fslam.bench.eval_suite:quick",
+    "eval": "fslam.bench.eval_suite:evaluator",
 }
 
 
@@ -69,12 +73,23 @@ def write_results(directory: Path, name: str, results: dict[str, Any], markdown:
 
 
 def run_suite(
-    name: str, out_dir: Path, *, quick: bool = False, say: Callable[[str], None] = lambda _s: None
+    name: str,
+    out_dir: Path,
+    *,
+    quick: bool = False,
+    say: Callable[[str], None] = lambda _s: None,
+    progress: Callable[[int, int | None, str], None] | None = None,
 ) -> Path:
-    """Run a suite and write its results under ``out_dir/<name>/``."""
+    """Run a suite (registered, or a suite TOML by name or path) and write its results under ``out_dir``."""
     target = SUITES.get(name)
     if target is None:
-        raise BenchError(f"unknown benchmark suite {name!r}; known: {', '.join(sorted(SUITES))}")
+        from fslam.bench.harness import find_suite, run_toml_suite
+
+        path = find_suite(name)
+        return Path(run_toml_suite(path, out_dir / Path(name).stem, quick=quick, say=say, progress=progress))
     module, _, func = target.partition(":")
     fn = getattr(importlib.import_module(module), func)
-    return Path(fn(out_dir / name, quick=quick, say=say))
+    kwargs: dict[str, Any] = {"quick": quick, "say": say}
+    if progress is not None and "progress" in inspect.signature(fn).parameters:
+        kwargs["progress"] = progress
+    return Path(fn(out_dir / name, **kwargs))

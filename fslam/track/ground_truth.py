@@ -76,17 +76,22 @@ def _rot_angle_deg(R: np.ndarray) -> float:
 class GroundTruthBackbone:
     """Turns ground-truth poses into estimated poses with accumulated drift, and picks keyframes.
 
-    The drift is a random walk applied on the right of the pose increment, so it accumulates like
-    odometry error: ``T_est(t) = T_est(t-1) · ΔT_gt · Exp(ξ)``, ξ ~ N(0, σ² scaled by distance). With
-    every drift σ zero the estimate is the ground truth exactly.
+    Like a real tracker it measures each frame relative to its reference keyframe in its own odometry
+    frame, and composes world poses from the keyframes' current (possibly optimised) world poses:
+    ``T_world_cam = T_world_kf(ref) · T_kf_cam``. The drift is a random walk applied on the right of the
+    pose increment, so it accumulates like odometry error: ``T_odo(t) = T_odo(t-1) · ΔT_gt · Exp(ξ)``,
+    ξ ~ N(0, σ² scaled by distance). With every drift σ zero and no optimised pose applied, the estimate
+    is the ground truth exactly.
     """
 
     def __init__(self, cfg: GroundTruthConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
         self.rng = rng
         self._prev_gt: np.ndarray | None = None
-        self._est: np.ndarray | None = None
-        self._kf_poses: list[np.ndarray] = []
+        self._odo: np.ndarray | None = None
+        self._kf_odo: list[np.ndarray] = []
+        self._kf_world: list[np.ndarray] = []
+        self._corrected: list[bool] = []
 
     @property
     def exact(self) -> bool:
@@ -101,40 +106,44 @@ class GroundTruthBackbone:
 
     def keyframe_pose(self, kf_id: int) -> np.ndarray:
         """The current world pose of a keyframe (estimated, or the last applied update)."""
-        return self._kf_poses[kf_id].copy()
+        return self._kf_world[kf_id].copy()
 
     def update_keyframe_poses(self, kf_ids: list[int] | tuple[int, ...], T_world_kf: np.ndarray) -> None:
-        """Apply optimised keyframe poses; the running estimate moves with its reference keyframe."""
-        ref = len(self._kf_poses) - 1
+        """Apply optimised keyframe poses; later frames are composed from them."""
         for kf, T in zip(kf_ids, T_world_kf, strict=True):
             k = int(kf)
-            if k == ref and self._est is not None:
-                self._est = np.array(T, dtype=np.float64) @ np.linalg.inv(self._kf_poses[k]) @ self._est
-            self._kf_poses[k] = np.array(T, dtype=np.float64)
+            self._kf_world[k] = np.array(T, dtype=np.float64)
+            self._corrected[k] = True
 
     def step(self, T_world_cam_gt: np.ndarray) -> GroundTruthStep:
         """Process the next frame's ground-truth pose."""
         cfg = self.cfg
-        if self._est is None or self._prev_gt is None or self.exact:
-            est = np.array(T_world_cam_gt, dtype=np.float64)
+        if self._odo is None or self._prev_gt is None or self.exact:
+            odo = np.array(T_world_cam_gt, dtype=np.float64)
         else:
             delta = np.linalg.inv(self._prev_gt) @ T_world_cam_gt
             dist = float(np.linalg.norm(delta[:3, 3]))
             sr = cfg.drift_rot_rad_per_frame + cfg.drift_rot_rad_per_m * dist
             st = cfg.drift_trans_m_per_frame + cfg.drift_trans_per_m * dist
             noise = self.rng.standard_normal(6)
-            est = self._est @ delta @ _exp_se3(noise[:3] * sr, noise[3:] * st)
+            odo = self._odo @ delta @ _exp_se3(noise[:3] * sr, noise[3:] * st)
         self._prev_gt = np.array(T_world_cam_gt, dtype=np.float64)
-        self._est = est
-        if not self._kf_poses:
-            self._kf_poses.append(est.copy())
-            return GroundTruthStep(est, 0, np.eye(4), 0)
-        ref = len(self._kf_poses) - 1
-        rel = np.linalg.inv(self._kf_poses[ref]) @ est
+        self._odo = odo
+        if not self._kf_odo:
+            self._kf_odo.append(odo.copy())
+            self._kf_world.append(odo.copy())
+            self._corrected.append(False)
+            return GroundTruthStep(odo.copy(), 0, np.eye(4), 0)
+        ref = len(self._kf_odo) - 1
+        rel = np.linalg.inv(self._kf_odo[ref]) @ odo
+        # Uncorrected keyframes share the odometry frame: keep the pose itself (exact ground truth).
+        world = self._kf_world[ref] @ rel if self._corrected[ref] else odo.copy()
         new_kf = (
             float(np.linalg.norm(rel[:3, 3])) > cfg.kf_trans_m or _rot_angle_deg(rel[:3, :3]) > cfg.kf_rot_deg
         )
         if new_kf:
-            self._kf_poses.append(est.copy())
-            return GroundTruthStep(est, ref, rel, ref + 1)
-        return GroundTruthStep(est, ref, rel, -1)
+            self._kf_odo.append(odo.copy())
+            self._kf_world.append(world.copy())
+            self._corrected.append(self._corrected[ref])
+            return GroundTruthStep(world, ref, rel, ref + 1)
+        return GroundTruthStep(world, ref, rel, -1)
