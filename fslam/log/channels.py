@@ -25,6 +25,7 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from fslam import msgs
+from fslam.geom.quat import quat_xyzw_from_R
 from fslam.log.errors import IncompleteMessageError, LogError
 from fslam.msgs import CameraIntrinsics, Frame
 
@@ -36,7 +37,6 @@ __all__ = [
     "Lane",
     "ProtoCodec",
     "codec_for_topic",
-    "matrix_to_quat_xyzw",
 ]
 
 META_TOPIC = "fslam.topic"
@@ -148,27 +148,6 @@ class ProtoCodec:
         return self._codec.decode(parts[self.topic])
 
 
-def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of a 3×3 rotation matrix (Shepperd's method, w ≥ 0)."""
-    m = np.asarray(R, dtype=np.float64)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    qa = np.array(q)
-    qa /= np.linalg.norm(qa)
-    return -qa if qa[3] < 0 else qa
-
-
 def _stamp(pb_ts: Any, stamp_ns: int) -> None:
     pb_ts.seconds = stamp_ns // 1_000_000_000
     pb_ts.nanos = stamp_ns % 1_000_000_000
@@ -200,7 +179,7 @@ class _PoseView:
         _stamp(pb.timestamp, stamp_ns)
         t = np.asarray(T, dtype=np.float64)
         pb.translation.x, pb.translation.y, pb.translation.z = (float(v) for v in t[:3, 3])
-        q = matrix_to_quat_xyzw(t[:3, :3])
+        q = quat_xyzw_from_R(t[:3, :3])
         pb.rotation.x, pb.rotation.y, pb.rotation.z, pb.rotation.w = (float(v) for v in q)
         return self.topic, pb.SerializeToString(deterministic=True)
 

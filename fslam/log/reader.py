@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import heapq
 import io
-import json
 import struct
 from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
@@ -573,8 +572,3 @@ def open_log(path: str | Path, *, verify_parents: bool = True) -> Log:
         seen.add(parent.resolve())
         files.append(LogFile(parent))
     return Log(files)
-
-
-def end_record(log: Log) -> dict[str, Any]:
-    """The ``fslam.end`` record of the opened file (empty if the recorder never finished)."""
-    return {k: (json.loads(v) if v[:1] in "[{" else v) for k, v in log.files[0].end.items()}

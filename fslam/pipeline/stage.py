@@ -159,7 +159,6 @@ class PipelineSpec:
     name: str
     stages: tuple[StageSpec, ...]
     doc: str = ""
-    extra: Mapping[str, Any] = field(default_factory=dict)
 
     def stage_names(self) -> list[str]:
         """Stage names in order."""

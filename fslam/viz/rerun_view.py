@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from fslam.log.channels import matrix_to_quat_xyzw
+from fslam.geom.quat import quat_xyzw_from_R
 from fslam.log.errors import LogError
 from fslam.log.reader import Log, file_sha256
 
@@ -78,7 +78,7 @@ _ROLE_COLOR = {"O": [70, 130, 230], "C": [240, 170, 40], "U": [230, 60, 60]}
 
 
 def _translation_quat(T: np.ndarray) -> tuple[list[float], list[float]]:
-    return [float(v) for v in T[:3, 3]], [float(v) for v in matrix_to_quat_xyzw(T[:3, :3])]
+    return [float(v) for v in T[:3, 3]], [float(v) for v in quat_xyzw_from_R(T[:3, :3])]
 
 
 def write_rrd(
