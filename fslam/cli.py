@@ -490,6 +490,9 @@ def export_graph(
 ) -> None:
     """Export the final functional graph as OpenFunGraph-style JSON.
 
+    Node boxes are rebuilt in the world from each node's anchor keyframe under its latest optimised
+    pose (the poses `fslam eval` uses); nodes without an anchor keep the box logged in the snapshot.
+
     [bold]Example[/]
 
       fslam export graph run.mcap -o graph.json
@@ -507,7 +510,11 @@ def export_graph(
         write_openfungraph_json(g, output, committed_only=not all_edges)
     except FslamError as exc:
         raise _fail(exc) from None
-    out.print(f"wrote {output}: {len(g.nodes)} nodes, {len(g.edges)} edges")
+    anchored = sum(1 for n in g.nodes if n.extra.get("world_box") == "anchor")
+    out.print(
+        f"wrote {output}: {len(g.nodes)} nodes ({anchored} placed from their anchor keyframe's latest pose), "
+        f"{len(g.edges)} edges"
+    )
 
 
 @export_app.command("trajectory")

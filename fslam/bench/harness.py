@@ -44,20 +44,28 @@ from fslam.bench.suites import BenchError, write_results
 from fslam.errors import FslamError
 
 __all__ = [
+    "DEFAULT_EVALUATIONS",
     "EVALUATIONS",
     "BenchReport",
     "PresetSpec",
     "SuiteSpec",
     "VariantSpec",
+    "cached_recording",
+    "channel_digests",
     "find_suite",
+    "keyframe_correction",
     "load_suite",
     "run_benchmark",
     "run_toml_suite",
     "suite_dirs",
+    "suite_markdown",
 ]
 
 #: Evaluations a suite may ask for.
-EVALUATIONS = ("ate", "graph", "runtime", "perturbation")
+EVALUATIONS = ("ate", "graph", "runtime", "perturbation", "correction", "mapper")
+
+#: Evaluations of a suite that names none.
+DEFAULT_EVALUATIONS = ("ate", "graph", "runtime", "perturbation")
 
 #: Bumped when the cached evaluation JSON changes shape.
 _EVAL_FORMAT = 1
@@ -103,6 +111,8 @@ class VariantSpec:
         sets: ``--set`` overrides of the replay.
         pose_setting: ``gt`` (graph metrics without alignment: the run used ground-truth poses) or
             ``estimated`` (aligned with the ATE Sim(3)); also the row group of the graph tables.
+        group: Row group of the graph tables (empty: "GT pose" / "Estimated pose" from ``pose_setting``),
+            e.g. to tell two drift levels of the estimated pose apart.
     """
 
     name: str
@@ -112,10 +122,18 @@ class VariantSpec:
     recipes: tuple[str, ...] = ()
     sets: tuple[str, ...] = ()
     pose_setting: str = "estimated"
+    group: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict."""
-        return dataclasses.asdict(self)
+        """Plain dict (``group`` only when set)."""
+        d = dataclasses.asdict(self)
+        if not self.group:
+            del d["group"]
+        return d
+
+    def group_label(self) -> str:
+        """The row group of the graph tables."""
+        return self.group or _POSE_GROUP[self.pose_setting]
 
 
 @dataclass(frozen=True)
@@ -136,6 +154,9 @@ class SuiteSpec:
         cache_dir: Cache directory (empty: ``benchmarks/.cache`` next to the suites folder).
         perturbation: GT perturbation study settings (None: no study).
         quick: True when the ``[quick]`` overrides were applied.
+        eval_sets: ``--set`` overrides of the evaluation (``fslam eval``'s keys, e.g.
+            ``graph.openfungraph.node_ks=[1,3,10]``).
+        graph_per_preset: Also tabulate the graph metrics of each preset (over its seeds).
     """
 
     name: str
@@ -151,9 +172,16 @@ class SuiteSpec:
     cache_dir: str = ""
     perturbation: PerturbConfig | None = None
     quick: bool = False
+    eval_sets: tuple[str, ...] = ()
+    graph_per_preset: bool = False
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict (for ``results.json``)."""
+        """Plain dict (for ``results.json``; ``eval_sets`` and ``graph_per_preset`` only when set)."""
+        extra: dict[str, Any] = {}
+        if self.eval_sets:
+            extra["eval_sets"] = list(self.eval_sets)
+        if self.graph_per_preset:
+            extra["graph_per_preset"] = True
         return {
             "name": self.name,
             "path": self.path,
@@ -166,6 +194,7 @@ class SuiteSpec:
             "evaluations": list(self.evaluations),
             "perturbation": None if self.perturbation is None else self.perturbation.to_dict(),
             "quick": self.quick,
+            **extra,
         }
 
 
@@ -233,7 +262,7 @@ def _preset(where: str, item: Any) -> PresetSpec:
 def _variant(where: str, item: Any) -> VariantSpec:
     if not isinstance(item, dict):
         raise BenchError(f"{where}: a variant is a table, got {item!r}")
-    _check_keys(where, item, ("name", "label", "replay", "from", "recipes", "sets", "pose_setting"))
+    _check_keys(where, item, ("name", "label", "replay", "from", "recipes", "sets", "pose_setting", "group"))
     if "name" not in item:
         raise BenchError(f"{where}: a variant needs a 'name'")
     pose = str(item.get("pose_setting", "estimated"))
@@ -247,7 +276,14 @@ def _variant(where: str, item: Any) -> VariantSpec:
             f"{where}: 'replay = false' evaluates the recording; it takes no recipes, sets or from"
         )
     return VariantSpec(
-        str(item["name"]), str(item.get("label", "")), replay, str(item.get("from", "")), recipes, sets, pose
+        str(item["name"]),
+        str(item.get("label", "")),
+        replay,
+        str(item.get("from", "")),
+        recipes,
+        sets,
+        pose,
+        str(item.get("group", "")),
     )
 
 
@@ -267,7 +303,18 @@ def load_suite(name: str | Path, *, quick: bool = False) -> SuiteSpec:
     _check_keys(
         f"{path} [suite]",
         head,
-        ("name", "description", "seeds", "seed_keys", "sets", "evaluations", "workers", "cache_dir"),
+        (
+            "name",
+            "description",
+            "seeds",
+            "seed_keys",
+            "sets",
+            "evaluations",
+            "workers",
+            "cache_dir",
+            "eval_sets",
+            "graph_per_preset",
+        ),
     )
     presets = tuple(_preset(f"{path} presets[{i}]", p) for i, p in enumerate(data.get("presets", [])))
     variants = tuple(_variant(f"{path} variants[{i}]", v) for i, v in enumerate(data.get("variants", [])))
@@ -299,10 +346,15 @@ def load_suite(name: str | Path, *, quick: bool = False) -> SuiteSpec:
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise BenchError(f"{path}: {what} name(s) {', '.join(dup)} appear twice")
-    evaluations = _strs(f"{path} suite.evaluations", head.get("evaluations", list(EVALUATIONS)))
+    evaluations = _strs(f"{path} suite.evaluations", head.get("evaluations", list(DEFAULT_EVALUATIONS)))
     bad = sorted(set(evaluations) - set(EVALUATIONS))
     if bad:
         raise BenchError(f"{path}: unknown evaluation(s) {', '.join(bad)} (known: {', '.join(EVALUATIONS)})")
+    eval_sets = _strs(f"{path} suite.eval_sets", head.get("eval_sets", []))
+    try:
+        _eval_config("estimated", eval_sets)
+    except FslamError as exc:
+        raise BenchError(f"{path} suite.eval_sets: {exc}") from None
     perturbation = None
     if pert is not None and "perturbation" in evaluations:
         try:
@@ -327,6 +379,8 @@ def load_suite(name: str | Path, *, quick: bool = False) -> SuiteSpec:
         cache_dir=str(head.get("cache_dir", "")),
         perturbation=perturbation,
         quick=quick,
+        eval_sets=eval_sets,
+        graph_per_preset=bool(head.get("graph_per_preset", False)),
     )
 
 
@@ -407,14 +461,27 @@ def _resolved_replay(parent: Path, variant: VariantSpec) -> tuple[list[Any], dic
 _EVALUATORS: dict[str, Any] = {}
 
 
-def _evaluator() -> Any:
-    """The process's graph evaluator (its text encoders load once per process)."""
+def _evaluator(config: Any = None) -> Any:
+    """The process's graph evaluator for an :class:`~fslam.eval.profiles.EvalConfig` (default: the defaults).
+
+    One evaluator per distinct config and process, so the text encoders load once per process.
+    """
     from fslam.eval.profiles import EvalConfig
     from fslam.eval.protocol import GraphEvaluator
 
-    if "default" not in _EVALUATORS:
-        _EVALUATORS["default"] = GraphEvaluator(EvalConfig())
-    return _EVALUATORS["default"]
+    key = "default" if config is None or config == EvalConfig() else repr(config)
+    if key not in _EVALUATORS:
+        _EVALUATORS[key] = GraphEvaluator(EvalConfig() if config is None else config)
+    return _EVALUATORS[key]
+
+
+def _eval_config(pose_setting: str, eval_sets: Sequence[str] = ()) -> Any:
+    """The :class:`~fslam.eval.log_eval.LogEvalConfig` of a run: its pose setting, then the suite's sets."""
+    from fslam.config import apply_set
+    from fslam.eval import log_eval
+
+    cfg = log_eval.LogEvalConfig(pose_setting=log_eval.PoseSetting(pose_setting))
+    return apply_set(cfg, list(eval_sets)) if eval_sets else cfg
 
 
 def _init_worker() -> None:
@@ -465,21 +532,107 @@ def _timing(log: Any) -> dict[str, Any]:
     return out
 
 
+def keyframe_correction(log: Any) -> dict[str, Any]:
+    """How far loop closure moved the keyframes of a log.
+
+    Per keyframe, the distance between its tracking-time position (``T_world_cam`` of the
+    ``/track/result`` that created it) and its final position (:func:`fslam.eval.log_eval.keyframe_poses`:
+    the last optimised pose, else its reference chain), in millimetres, and the rotation between the two
+    in degrees. Returns the count, max, mean and median distance, the max rotation and how many keyframes
+    moved 5 cm or more.
+    """
+    from fslam.eval import log_eval
+
+    topics = log.logical_topics()
+    tracks = log.read_topic("/track/result") if "/track/result" in topics else []
+    updates = log.read_topic("/optimize/poses") if "/optimize/poses" in topics else []
+    final = log_eval.keyframe_poses(tracks, updates)
+    dist, rot = [], []
+    for t in tracks:
+        pose = final.get(t.new_kf_id) if t.is_keyframe else None
+        if pose is None:
+            continue
+        T = np.asarray(t.T_world_cam, dtype=np.float64)
+        dist.append(1e3 * float(np.linalg.norm(pose.t - T[:3, 3])))
+        c = (np.trace(T[:3, :3].T @ pose.R) - 1.0) / 2.0
+        rot.append(float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))))
+    d = np.asarray(dist)
+    return {
+        "keyframes": int(d.size),
+        "max_mm": float(d.max()) if d.size else 0.0,
+        "mean_mm": float(d.mean()) if d.size else 0.0,
+        "median_mm": float(np.median(d)) if d.size else 0.0,
+        "max_deg": float(max(rot)) if rot else 0.0,
+        "moved_5cm": int(np.count_nonzero(d >= 50.0)),
+    }
+
+
+def channel_digests(log: Any, prefix: str = "/map/") -> dict[str, str]:
+    """SHA-256 of every logical topic under ``prefix`` (timing channels excluded): frame, log time, bytes."""
+    out: dict[str, str] = {}
+    for topic, infos in sorted(log.logical_topics().items()):
+        if not topic.startswith(prefix) or topic.endswith("/timing"):
+            continue
+        h = hashlib.sha256()
+        for m in log.iter_raw([c.topic for c in infos]):
+            h.update(f"{m.topic}:{m.sequence}:{m.log_time}:{len(m.data)}:".encode())
+            h.update(m.data)
+        out[topic] = h.hexdigest()
+    return out
+
+
+def _graph_size(log: Any) -> dict[str, Any]:
+    """The final ``/map/graph`` snapshot's size: nodes per role, edges per type and status."""
+    from fslam.eval import log_eval
+
+    if "/map/graph" not in log.logical_topics():
+        return {"available": False}
+    s = log_eval.final_snapshot(log.read_topic("/map/graph"))
+    if s is None:
+        return {"available": False}
+    roles: dict[str, int] = {}
+    for n in s.nodes:
+        roles[str(n.role.value)] = roles.get(str(n.role.value), 0) + 1
+    edges: dict[str, int] = {}
+    for e in s.edges:
+        key = f"{e.edge_type.value}:{e.status.value}"
+        edges[key] = edges.get(key, 0) + 1
+    return {
+        "available": True,
+        "nodes": len(s.nodes),
+        "roles": dict(sorted(roles.items())),
+        "edges": dict(sorted(edges.items())),
+        "committed_edges": sum(1 for e in s.edges if e.status.value == "committed"),
+    }
+
+
 def evaluate_run(
-    path: Path, *, pose_setting: str = "estimated", evaluations: Sequence[str] = EVALUATIONS
+    path: Path,
+    *,
+    pose_setting: str = "estimated",
+    evaluations: Sequence[str] = DEFAULT_EVALUATIONS,
+    eval_sets: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Evaluate one log as ``fslam eval`` does, sharing the process's graph evaluator.
 
+    Args:
+        path: The log.
+        pose_setting: ``gt`` or ``estimated`` (graph alignment).
+        evaluations: What to compute (:data:`EVALUATIONS`).
+        eval_sets: ``fslam eval --set`` overrides (K values, profiles, ...).
+
     Returns a JSON-ready dict: ``ate`` (optimised / odometry, with the aligned trajectories for plots),
     ``graph`` (one slim scene result per profile, or a note saying why there is none), ``timing`` (mean
-    ms/frame per stage), ``frames``, ``keyframes`` and ``pose_updates``.
+    ms/frame per stage), ``frames``, ``keyframes`` and ``pose_updates``; with ``correction``
+    :func:`keyframe_correction`, with ``mapper`` the final graph's size and the ``/map/*`` channel digests
+    (:func:`channel_digests`).
     """
     from fslam.eval import log_eval
     from fslam.eval.ate import AlignMode, compute_ate
     from fslam.log import open_log
 
     log = open_log(path)
-    cfg = log_eval.LogEvalConfig(pose_setting=log_eval.PoseSetting(pose_setting))
+    cfg = _eval_config(pose_setting, eval_sets)
     traj = log_eval.log_trajectories(log, frames=cfg.frames)
     ate: dict[str, Any] = {}
     ate_results = {}
@@ -503,7 +656,11 @@ def evaluate_run(
         trajectory["ground_truth"] = np.round(gt_xyz, 4).tolist()
     graph: dict[str, Any] = {"available": False, "note": "", "profiles": {}}
     if "graph" in evaluations:
-        pred = log_eval.log_predicted_graph(log)
+        pred = (
+            log_eval.log_predicted_graph(log)
+            if cfg.readout is log_eval.GraphReadout.OU
+            else log_eval.log_predicted_graph(log, cfg.readout)
+        )
         if pred is None:
             graph["note"] = "no /map/graph channel: the log has no mapper output to evaluate"
         else:
@@ -519,7 +676,7 @@ def evaluate_run(
                 ):
                     S = ate_results["optimized"].alignment
                     T, scale = S.rigid(), float(S.scale)
-                results = _evaluator().evaluate_scene_profiles(gt, pred, T_gt_pred=T, scale=scale)
+                results = _evaluator(cfg.graph).evaluate_scene_profiles(gt, pred, T_gt_pred=T, scale=scale)
                 graph = {
                     "available": True,
                     "note": "",
@@ -528,7 +685,7 @@ def evaluate_run(
     else:
         graph["note"] = "graph evaluation not requested by the suite"
     frames = next((c.count for c in log.channels() if c.logical_topic == "/source/frame"), 0)
-    return {
+    out = {
         "format": _EVAL_FORMAT,
         "ate": ate,
         "trajectory": trajectory,
@@ -539,6 +696,11 @@ def evaluate_run(
         "pose_updates": traj.n_pose_updates,
         "source": dict(log.run_info.source),
     }
+    if "correction" in evaluations:
+        out["correction"] = keyframe_correction(log)
+    if "mapper" in evaluations:
+        out["mapper"] = {**_graph_size(log), "digests": channel_digests(log)}
+    return out
 
 
 def _record_job(task: dict[str, Any]) -> dict[str, Any]:
@@ -619,7 +781,12 @@ def _variant_job(task: dict[str, Any]) -> dict[str, Any]:
             )
         replay_s = time.perf_counter() - t0
         step = "eval"
-        ev = evaluate_run(log_path, pose_setting=v.pose_setting, evaluations=task["evaluations"])
+        ev = evaluate_run(
+            log_path,
+            pose_setting=v.pose_setting,
+            evaluations=task["evaluations"],
+            eval_sets=task.get("eval_sets", ()),
+        )
         ev["eval_key"] = task["eval_key"]
         _write_json(Path(task["eval_path"]), ev)
         return {
@@ -681,6 +848,55 @@ def _perturb_job(task: dict[str, Any]) -> dict[str, Any]:
             "error": _error(exc),
             "wall_s": time.perf_counter() - t0,
         }
+
+
+def cached_recording(
+    recorder: str, sets: Sequence[str], cache_dir: Path, *, say: Say = _quiet
+) -> tuple[Path, dict[str, Any]]:
+    """A recording of ``recorder`` with ``sets`` from the bench cache, recorded (in this process) if missing.
+
+    The key and the cache layout are those of :func:`run_benchmark`'s recordings, so a suite sequence
+    with the same resolved config shares the file.
+
+    Returns:
+        The ``record.mcap`` path and its metadata (``frames``, ``wall_s``, ``key``, ...).
+
+    Raises:
+        BenchError: The preset does not exist or the recording failed.
+    """
+    pipeline, source, recipes, cfg = _resolved_record(recorder, list(sets))
+    key = _key(
+        {
+            "kind": "record",
+            "pipeline": pipeline,
+            "source": source,
+            "config": cfg,
+            "fslam": __version__,
+            "code": _code_digests()["run"],
+        }
+    )
+    rec = Path(cache_dir) / "runs" / key[:20] / "record.mcap"
+    if rec.exists() and rec.with_suffix(".json").exists():
+        try:
+            return rec, {"cached": True, **json.loads(rec.with_suffix(".json").read_text())}
+        except (OSError, json.JSONDecodeError):
+            pass
+    say(f"recording {recorder} ({', '.join(sets) or 'preset settings'})")
+    res = _record_job(
+        {
+            "path": str(rec),
+            "pipeline": pipeline,
+            "source": source,
+            "recipes": recipes,
+            "sets": list(sets),
+            "key": key,
+            "sequence": recorder,
+            "recorder": recorder,
+        }
+    )
+    if res["status"] != "ok":
+        raise BenchError(f"recording {recorder}: {res['error']}")
+    return rec, {"cached": False, **res}
 
 
 # -- the runner ---------------------------------------------------------------------------------------
@@ -855,6 +1071,7 @@ def run_benchmark(
                         "evaluations": spec.evaluations,
                         "format": _EVAL_FORMAT,
                         "code": digests["eval"],
+                        **({"eval_sets": list(spec.eval_sets)} if spec.eval_sets else {}),
                     }
                 )
                 eval_path = seq.dir / f"eval-{ekey[:16]}.json"
@@ -882,6 +1099,7 @@ def run_benchmark(
                 "eval_key": ekey,
                 "eval_path": str(eval_path),
                 "evaluations": list(spec.evaluations),
+                "eval_sets": list(spec.eval_sets),
             }
             counters["replays_reused"] += int(bool(replay_cached))
             submit(_variant_job, task, "variant", seq, v.name)
@@ -1012,6 +1230,11 @@ def run_benchmark(
     return BenchReport(out_dir, results, wall, counters)
 
 
+def suite_markdown(spec: SuiteSpec, results: dict[str, Any]) -> str:
+    """The README body :func:`run_benchmark` writes for ``results`` (without the machine header)."""
+    return _markdown(spec, results)
+
+
 def run_toml_suite(
     name: str | Path,
     out_dir: Path,
@@ -1122,6 +1345,7 @@ def _results(
                         "keyframes": ev["keyframes"],
                         "pose_updates": ev["pose_updates"],
                         "wall_s": r.get("wall_s"),
+                        **{k: ev[k] for k in ("correction", "mapper") if k in ev},
                     }
                 )
             else:
@@ -1181,6 +1405,51 @@ def _results(
             "fps": 1000.0 / total_ms if total_ms > 0 else None,
             "runs": len(ok),
         }
+        if "correction" in spec.evaluations:
+            summary.setdefault("correction", {})[v.name] = _correction_summary(
+                [r["correction"] for r in ok if "correction" in r]
+            )
+        if "mapper" in spec.evaluations:
+            sizes = [r["mapper"] for r in ok if r.get("mapper", {}).get("available")]
+            summary.setdefault("mapper", {})[v.name] = {
+                "runs": len(sizes),
+                "nodes": _mean([x["nodes"] for x in sizes]),
+                "committed_edges": _mean([x["committed_edges"] for x in sizes]),
+                "roles": {
+                    role: _mean([x["roles"].get(role, 0) for x in sizes])
+                    for role in sorted({k for x in sizes for k in x["roles"]})
+                },
+            }
+    preset_of = {s.id: s.preset.name for s in seqs}
+    if "correction" in spec.evaluations:
+        summary["correction_by_preset"] = {
+            pr.name: {
+                v.name: _correction_summary(
+                    [
+                        r["correction"]
+                        for r in runs
+                        if r["variant"] == v.name
+                        and r["status"] == "ok"
+                        and "correction" in r
+                        and preset_of[r["sequence"]] == pr.name
+                    ]
+                )
+                for v in spec.variants
+            }
+            for pr in spec.presets
+        }
+    if spec.graph_per_preset:
+        by_preset: dict[str, Any] = {}
+        for pr in spec.presets:
+            by_preset[pr.name] = {}
+            for v in spec.variants:
+                profiles = {}
+                for r in runs:
+                    if r["variant"] == v.name and r["status"] == "ok" and preset_of[r["sequence"]] == pr.name:
+                        for p, d in r["graph"]["profiles"].items():
+                            profiles.setdefault(p, []).append(d)
+                by_preset[pr.name][v.name] = {p: _aggregate_profile(ds) for p, ds in profiles.items()}
+        summary["graph_by_preset"] = by_preset
 
     perturbation: dict[str, Any] | None = None
     if spec.perturbation is not None and "perturbation" in spec.evaluations:
@@ -1235,6 +1504,21 @@ def _results(
         "runs": runs,
         "summary": summary,
         "perturbation": perturbation,
+    }
+
+
+def _correction_summary(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Keyframe correction over runs: the max over all keyframes, the keyframe-weighted mean, per-run maxima."""
+    n = sum(x["keyframes"] for x in items)
+    return {
+        "runs": len(items),
+        "keyframes": n,
+        "max_mm": max((x["max_mm"] for x in items), default=None),
+        "mean_mm": sum(x["mean_mm"] * x["keyframes"] for x in items) / n if n else None,
+        "mean_run_max_mm": _mean([x["max_mm"] for x in items]),
+        "min_run_max_mm": min((x["max_mm"] for x in items), default=None),
+        "max_deg": max((x["max_deg"] for x in items), default=None),
+        "moved_5cm": sum(x["moved_5cm"] for x in items),
     }
 
 
@@ -1344,6 +1628,22 @@ def _graph_tables(
     return lines
 
 
+def _num(v: float | None) -> str:
+    return "–" if v is None else f"{v:.1f}"
+
+
+def _graph_rows(
+    spec: SuiteSpec, profiles: Mapping[str, Mapping[str, Any]], profile: str
+) -> list[tuple[str, str, dict[str, Any] | None]]:
+    """Graph table rows (group, variant, aggregate): GT-pose variants first, then estimated-pose ones."""
+    rows = []
+    for pose in ("gt", "estimated"):
+        for v in spec.variants:
+            if v.pose_setting == pose:
+                rows.append((v.group_label(), v.name, profiles.get(v.name, {}).get(profile)))
+    return rows
+
+
 def _encoder_line(results: dict[str, Any]) -> str:
     enc = results.get("encoders") or {}
     if not enc:
@@ -1406,7 +1706,7 @@ def _markdown(spec: SuiteSpec, r: dict[str, Any]) -> str:
             parts = [f"replay from `{v.from_stage}`" if v.from_stage else "replay (default start)"]
             parts += [f"recipe `{x}`" for x in v.recipes] + [f"`{x}`" for x in v.sets]
             how = ", ".join(parts) if (v.recipes or v.sets) else parts[0] + ", nothing changed"
-        L.append(f"| {v.name} | {_POSE_GROUP[v.pose_setting]} | {how} | {v.label} |")
+        L.append(f"| {v.name} | {v.group_label()} | {how} | {v.label} |")
 
     if "ate" in spec.evaluations:
         ate = r["summary"]["ate"]
@@ -1461,11 +1761,7 @@ def _markdown(spec: SuiteSpec, r: dict[str, Any]) -> str:
         if notes:
             L += ["n/a: " + "; ".join(notes) + ".", ""]
         for profile in ("openfungraph", "hhofg"):
-            rows = []
-            for group in ("gt", "estimated"):
-                for v in spec.variants:
-                    if v.pose_setting == group:
-                        rows.append((_POSE_GROUP[group], v.name, g[v.name]["profiles"].get(profile)))
+            rows = _graph_rows(spec, {v.name: g[v.name]["profiles"] for v in spec.variants}, profile)
             agg = next(
                 (a["aggregation"] for _g, _n, a in rows if a),
                 "per_scene" if profile == "openfungraph" else "micro",
@@ -1478,6 +1774,25 @@ def _markdown(spec: SuiteSpec, r: dict[str, Any]) -> str:
             ]
             dks = (["3", "10"], ["5", "10"]) if profile == "openfungraph" else (["3"], ["5"])
             L += [*_graph_tables(rows, profile, "Pose setting", dks), ""]
+        if "graph_by_preset" in r["summary"]:
+            L += [
+                "### Per preset",
+                "",
+                "The same tables for each preset, over its seeds (each profile's own aggregation).",
+                "",
+            ]
+            for preset, per_variant in r["summary"]["graph_by_preset"].items():
+                for profile in ("openfungraph", "hhofg"):
+                    rows = _graph_rows(spec, per_variant, profile)
+                    dks = (["3", "10"], ["5", "10"]) if profile == "openfungraph" else (["3"], ["5"])
+                    L += [
+                        f"<details><summary>{preset}: profile <code>{profile}</code></summary>",
+                        "",
+                        *_graph_tables(rows, profile, "Pose setting", dks),
+                        "",
+                        "</details>",
+                        "",
+                    ]
         L += [
             "### Ablation (rows = variants; profile `openfungraph`)",
             "",
@@ -1495,6 +1810,70 @@ def _markdown(spec: SuiteSpec, r: dict[str, Any]) -> str:
                 f"| {v.name} | {_mm(mean)} | {cell('nodes', '3', 'overall')} | {cell('nodes', '10', 'overall')} | "
                 f"{cell('triplets', '5', 'overall')} | {cell('triplets', '10', 'overall')} |"
             )
+
+    if "mapper" in spec.evaluations and "mapper" in r["summary"]:
+        m = r["summary"]["mapper"]
+        roles = sorted({role for v in spec.variants for role in m[v.name]["roles"]})
+        L += [
+            "",
+            "## Final graph size",
+            "",
+            "Nodes and committed edges of the final `/map/graph` snapshot, mean over runs.",
+            "",
+            "| Method | runs | nodes | " + " | ".join(f"{x} nodes" for x in roles) + " | committed edges |",
+            "|---|---|---|" + "---|" * len(roles) + "---|",
+        ]
+        for v in spec.variants:
+            x = m[v.name]
+            cells = [
+                str(x["runs"]),
+                _num(x["nodes"]),
+                *[_num(x["roles"].get(role)) for role in roles],
+                _num(x["committed_edges"]),
+            ]
+            L.append(f"| {v.name} | " + " | ".join(cells) + " |")
+
+    if "correction" in spec.evaluations and "correction" in r["summary"]:
+        c = r["summary"]["correction"]
+        L += [
+            "",
+            "## Keyframe correction by loop closure",
+            "",
+            "Per keyframe, the distance between its tracking-time position and its final optimised position "
+            "(`fslam.bench.harness.keyframe_correction`); max over all keyframes of all runs, keyframe-weighted "
+            "mean, and the smallest / mean per-run maximum.",
+            "",
+            "| Method | runs | keyframes | max (mm) | mean (mm) | per-run max: min / mean (mm) | max rotation (°) "
+            "| keyframes moved ≥ 5 cm |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for v in spec.variants:
+            x = c[v.name]
+            if not x["runs"]:
+                L.append(f"| {v.name} | 0 | – | – | – | – | – | – |")
+                continue
+            L.append(
+                f"| {v.name} | {x['runs']} | {x['keyframes']} | {_mm(x['max_mm'])} | {_mm(x['mean_mm'])} | "
+                f"{_mm(x['min_run_max_mm'])} / {_mm(x['mean_run_max_mm'])} | {x['max_deg']:.2f} | "
+                f"{x['moved_5cm']} |"
+            )
+        by = r["summary"].get("correction_by_preset", {})
+        if len(by) > 1:
+            L += [
+                "",
+                "Per preset, max / mean (mm) over its runs' keyframes:",
+                "",
+                "| Method | " + " | ".join(by) + " |",
+                "|---|" + "---|" * len(by),
+            ]
+            for v in spec.variants:
+                cells = [
+                    "–"
+                    if not by[pr][v.name]["runs"]
+                    else f"{_mm(by[pr][v.name]['max_mm'])} / {_mm(by[pr][v.name]['mean_mm'])}"
+                    for pr in by
+                ]
+                L.append(f"| {v.name} | " + " | ".join(cells) + " |")
 
     p = r.get("perturbation")
     if p:

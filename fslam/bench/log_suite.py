@@ -1,13 +1,16 @@
-"""``fslam bench log``: write/read throughput, stage-thread overhead, small-channel replay read rate.
+"""``fslam bench log``: write/read throughput, stage-thread overhead, small-channel and map-replay read rates.
 
 The workload is a run-like log: per frame one 640×480 RGB + depth frame from the built-in source,
-and the stage messages a full pipeline writes (tracking, pointmap rule, keyframe features, a
-detection set with full-resolution masks, observations with 3D support, association decisions,
-graph update, loop candidates and verification, pose update, LLM exchange, cassette, timings).
+and the stage messages a full Functional-SLAM pipeline writes (tracking, pointmap rule, keyframe
+features, tags, the LLM frame result, a detection set with full-resolution masks, observations with
+3D support, association matrices, map events, edge posteriors, keyframe graph snapshots and
+signatures, loop candidates and verification, pose updates, LLM exchanges, timings).
 """
 
 from __future__ import annotations
 
+import json
+import math
 import statistics
 import tempfile
 import time
@@ -23,7 +26,7 @@ from fslam.log import Compression, ImageFormat, LogConfig, LogWriter, RunInfo, S
 from fslam.log.reader import LogFile
 from fslam.sources.builtin import BuiltinConfig, BuiltinSource
 
-__all__ = ["run", "stage_messages"]
+__all__ = ["MAP_REPLAY_TOPICS", "chunk_selection", "run", "stage_messages"]
 
 _INFO = RunInfo(
     __version__, "bench", "bench", {}, 0, {"kind": "bench"}, (StageRun("source", StageMode.LIVE),), {}
@@ -31,10 +34,14 @@ _INFO = RunInfo(
 _SMALL_TOPICS = (
     "/source/frame",
     "/track/result",
-    "/map/associations",
-    "/map/graph_update",
     "/perceive/tags",
+    "/perceive/frame_result",
     "/perceive/llm",
+    "/map/association",
+    "/map/events",
+    "/map/edge_posterior",
+    "/map/graph",
+    "/map/signature",
     "/loop/candidates",
     "/loop/verification",
     "/optimize/poses",
@@ -46,6 +53,23 @@ _SMALL_TOPICS = (
     "/optimize/timing",
 )
 
+#: What a replay from the mapper reads from its parent: ticks, tracking, the LLM frame result and the
+#: lifted observations (mid lane), never images, depth, masks, pointmaps or features.
+MAP_REPLAY_TOPICS = ("/source/frame", "/track/result", "/perceive/frame_result", "/lift/observations")
+
+_LABELS = ("cabinet", "drawer", "handle", "knob", "door", "stove", "button", "fridge")
+_ROLES = (
+    msgs.Role.O,
+    msgs.Role.C,
+    msgs.Role.U,
+    msgs.Role.U,
+    msgs.Role.C,
+    msgs.Role.O,
+    msgs.Role.U,
+    msgs.Role.O,
+)
+_NAN3 = (math.nan, math.nan, math.nan)
+
 
 def _rect_mask(rng: np.random.Generator, h: int, w: int) -> msgs.Mask:
     m = np.zeros((h, w), dtype=bool)
@@ -54,30 +78,252 @@ def _rect_mask(rng: np.random.Generator, h: int, w: int) -> msgs.Mask:
     return msgs.Mask.from_bool(m)
 
 
+def _t3(v: np.ndarray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _observation(d: int, rng: np.random.Generator) -> msgs.NodeObservation:
+    k = d % len(_LABELS)
+    role = _ROLES[k]
+    pts = rng.standard_normal((int(rng.integers(100, 512)), 3)).astype(np.float32)
+    box = (*(float(v) for v in rng.random(2) * 300), *(float(v) for v in 300 + rng.random(2) * 300))
+    parents = () if role is msgs.Role.O else ("cabinet", "stove")
+    return msgs.NodeObservation(
+        det_id=d,
+        label=_LABELS[k],
+        raw_label=_LABELS[k].upper(),
+        role=role,
+        score=float(rng.random()),
+        box_xyxy=box,  # type: ignore[arg-type]
+        touches_border=bool(d % 7 == 0),
+        mask_area_px=int(rng.integers(200, 20_000)),
+        n_points_valid=int(rng.integers(200, 20_000)),
+        n_points=int(rng.integers(100, 5_000)),
+        points_cam=pts,
+        centroid_cam=_t3(pts.mean(0)),
+        box_min_cam=_t3(pts.min(0)),
+        box_max_cam=_t3(pts.max(0)),
+        mean_confidence=0.9,
+        view_score=0.01,
+        iqr_filtered=True,
+        dbscan_applied=False,
+        allowed_parents=parents,
+        preferred_parents=parents[:1],
+        fallback_parents=parents[1:],
+        preferred_parent_role="" if role is msgs.Role.O else "C",
+        is_direct_unit=False,
+        owner_mode="" if role is msgs.Role.O else "prefer_carrier",
+        local_parent_dets=(0,) if d else (),
+        strong_parent_dets=(),
+        subtype=f"{_LABELS[k]}@cabinet" if role is msgs.Role.U else "",
+        subtype_conf=0.85 if role is msgs.Role.U else 0.0,
+        owner_label="cabinet",
+    )
+
+
+def _observations(i: int, stamp: int, rng: np.random.Generator, cam: msgs.CameraIntrinsics) -> Any:
+    obs = tuple(_observation(d, rng) for d in range(12))
+    evidence = tuple(
+        msgs.RelationEvidence(
+            child_det=d,
+            parent_det=0,
+            edge_type=msgs.EdgeType.OU,
+            gate=1,
+            min_score=0.7,
+            mask_overlap=0.8,
+            eta=0.56,
+            contain=0.9,
+            mask_contain=math.nan,
+            pass_thr=True,
+            selected=d % 2 == 0,
+            status=msgs.RelationStatus.CONFIRMED_MASK,
+            assign_strength=1.0 if d % 2 == 0 else 0.0,
+            relation_text="pull to open",
+        )
+        for d in range(1, 9)
+    )
+    chains = (msgs.OcuChain(2, 1, 0), msgs.OcuChain(3, 1, 0))
+    remote = (
+        msgs.RemoteEvidence(6, 5, "button", "stove", "turns on", "button|turns on|stove", 0.8, 0.9, 0.8),
+    )
+    dropped = (msgs.DroppedDetection(12, "knob", "too few points"),)
+    return msgs.ObservationSet(i, stamp, i // 5, i % 5 == 0, cam, obs, evidence, chains, remote, dropped)
+
+
+def _association(i: int, stamp: int, rng: np.random.Generator) -> msgs.AssociationSet:
+    blocks = []
+    records = []
+    n, m = 4, 10
+
+    def mat() -> np.ndarray:
+        return rng.random((n, m)).astype(np.float32)
+
+    for role in (msgs.Role.O, msgs.Role.C, msgs.Role.U):
+        dets = np.arange(n, dtype=np.int32)
+        nodes = tuple(f"{role.value}-{j:06d}-{j % 4:02d}" for j in range(m))
+        blocks.append(
+            msgs.AssociationBlock(
+                role=role,
+                stage=1,
+                obs_det_ids=dets,
+                node_ids=nodes,
+                overlap=mat(),
+                dist_m=mat(),
+                tau_m=mat(),
+                dist_term=mat(),
+                label_term=mat(),
+                subtype_term=mat(),
+                parent_term=mat(),
+                penalty=mat(),
+                adjust=mat(),
+                score=mat(),
+                gate=rng.integers(0, 10, (n, m)).astype(np.int8),
+                assigned=np.arange(n, dtype=np.int32),
+            )
+        )
+        for d in range(n):
+            records.append(
+                msgs.AssociationRecord(
+                    d,
+                    role,
+                    _LABELS[d],
+                    msgs.AssociationOutcome.MATCHED,
+                    nodes[d],
+                    1,
+                    0.9,
+                    nodes[d + 1],
+                    0.4,
+                    "stage1",
+                )
+            )
+    return msgs.AssociationSet(i, stamp, tuple(blocks), tuple(records))
+
+
+def _events(i: int, stamp: int) -> msgs.MapEvents:
+    nodes = tuple(
+        msgs.NodeEvent(
+            f"U-{i:06d}-{j:02d}", msgs.NodeEventKind.BIRTH, "no match", j, i // 5, "", "handle", msgs.Role.U
+        )
+        for j in range(3)
+    )
+    edges = tuple(
+        msgs.EdgeEvent(
+            f"E-{i:06d}-{j:02d}",
+            f"U-{i:06d}-{j:02d}",
+            "O-000000-00",
+            msgs.EdgeType.OU,
+            msgs.EdgeEventKind.TENTATIVE,
+            msgs.EdgeStatus.TENTATIVE,
+            msgs.EdgeRetention.TTL,
+            "tentative_posterior",
+            1.2,
+            0.4,
+            "pull to open",
+        )
+        for j in range(2)
+    )
+    return msgs.MapEvents(i, stamp, i // 5, nodes, edges)
+
+
+def _posteriors(i: int, stamp: int, rng: np.random.Generator) -> msgs.EdgePosteriorSet:
+    ups = tuple(
+        msgs.LocalPosteriorUpdate(
+            f"U-000000-{j:02d}",
+            ("C-000000-01", "O-000000-00"),
+            rng.random(2),
+            rng.random(2),
+            np.array([3, 1], dtype=np.int32),
+            "C-000000-01",
+            "O-000000-00",
+            0.3,
+            0.1,
+            "C-000000-01",
+            True,
+            True,
+            0,
+            0,
+        )
+        for j in range(4)
+    )
+    return msgs.EdgePosteriorSet(i, stamp, ups)
+
+
+def _snapshot(i: int, stamp: int, rng: np.random.Generator, *, final: bool = False) -> msgs.GraphSnapshot:
+    nodes = []
+    for j in range(40):
+        k = j % len(_LABELS)
+        anchored = j % 4 != 3
+        c = rng.standard_normal(3)
+        lo, hi = c - 0.1, c + 0.1
+        nodes.append(
+            msgs.SnapshotNode(
+                node_id=f"{_ROLES[k].value}-{j:06d}-{j % 12:02d}",
+                label=_LABELS[k],
+                role=_ROLES[k],
+                anchor_kf=j % 7 if anchored else -1,
+                geom_source=msgs.GeomSource.STABLE_ANCHOR if anchored else msgs.GeomSource.WORLD_BBOX,
+                centroid_anchor=_t3(c) if anchored else _NAN3,
+                box_min_anchor=_t3(lo) if anchored else _NAN3,
+                box_max_anchor=_t3(hi) if anchored else _NAN3,
+                centroid_world=_t3(c),
+                box_min_world=_t3(lo),
+                box_max_world=_t3(hi),
+                n_obs=j + 1,
+                stable=anchored,
+                first_frame=j,
+                last_frame=i,
+            )
+        )
+    edges = tuple(
+        msgs.SnapshotEdge(
+            f"E-{j:06d}-00",
+            nodes[j].node_id,
+            nodes[0].node_id,
+            msgs.EdgeType.OU,
+            msgs.EdgeStatus.COMMITTED,
+            msgs.EdgeRetention.UNTIL_CONTRADICTED,
+            2.0,
+            0.5,
+            "pull to open",
+            j // 5,
+            j,
+            i,
+            "",
+        )
+        for j in range(1, 30)
+    )
+    return msgs.GraphSnapshot(i, stamp, i // 5, final, tuple(nodes), edges)
+
+
+def _signature(i: int, stamp: int, rng: np.random.Generator) -> msgs.KeyframeSignature:
+    n = 12
+    return msgs.KeyframeSignature(
+        i,
+        stamp,
+        i // 5,
+        tuple(f"U-{j:06d}-00" for j in range(n)),
+        tuple(_LABELS[j % len(_LABELS)] for j in range(n)),
+        tuple(_ROLES[j % len(_ROLES)] for j in range(n)),
+        rng.standard_normal((n, 3)),
+        tuple(msgs.SignatureEdge(j, 0, msgs.EdgeType.OU) for j in range(1, 6)),
+        np.stack([np.arange(n), (np.arange(n) + 1) % n, (np.arange(n) + 2) % n], axis=1).astype(np.int32),
+        rng.random((n, 3)),
+    )
+
+
 def stage_messages(
     i: int, stamp: int, rng: np.random.Generator, h: int = 480, w: int = 640
 ) -> list[tuple[str, Any]]:
-    """Realistic stage messages of one frame: (logical topic, message)."""
+    """Realistic stage messages of one frame: (logical topic, message); the tick comes last."""
     T = np.eye(4)
     T[:3, 3] = rng.standard_normal(3)
+    kf = i % 5 == 0
+    cam = msgs.CameraIntrinsics(w, h, 525.0, 525.0, 319.5, 239.5)
     out: list[tuple[str, Any]] = [
-        ("/source/frame", msgs.FrameTick(i, stamp)),
         (
             "/track/result",
             msgs.TrackingResult(
-                i,
-                stamp,
-                i // 5,
-                i // 5 if i % 5 == 0 else -1,
-                i % 5 == 0,
-                T,
-                T,
-                msgs.TrackStatus.OK,
-                800,
-                600,
-                0.7,
-                -1,
-                "",
+                i, stamp, i // 5, i // 5 if kf else -1, kf, T, T, msgs.TrackStatus.OK, 800, 600, 0.7, -1, ""
             ),
         ),
         (
@@ -85,8 +331,7 @@ def stage_messages(
             msgs.PointMap(i, stamp, msgs.PointMapSource.DEPTH, None, None, 0.1, 10.0, 0.003, 0.002, 1.0),
         ),
     ]
-    if i % 5 == 0:
-        cam = msgs.CameraIntrinsics(w, h, 525.0, 525.0, 319.5, 239.5)
+    if kf:
         out.append(
             (
                 "/track/features",
@@ -102,78 +347,35 @@ def stage_messages(
                 ),
             )
         )
-    labels = ["cabinet", "drawer", "handle", "knob", "door", "stove", "button", "fridge"]
-    roles = [
-        msgs.Role.O,
-        msgs.Role.C,
-        msgs.Role.U,
-        msgs.Role.U,
-        msgs.Role.C,
-        msgs.Role.O,
-        msgs.Role.U,
-        msgs.Role.O,
+    dets = tuple(
+        msgs.Detection(
+            d,
+            _LABELS[d % len(_LABELS)],
+            _LABELS[d % len(_LABELS)],
+            _ROLES[d % len(_ROLES)],
+            float(rng.random()),
+            tuple(float(v) for v in rng.random(4) * 400),  # type: ignore[arg-type]
+            _rect_mask(rng, h, w),
+            False,
+            1,
+        )
+        for d in range(12)
+    )
+    result = {
+        "present": [{"object": "cabinet", "carriers": [{"carrier": "drawer", "units": ["handle"]}]}] * 6
+    }
+    out += [
+        ("/perceive/tags", msgs.Tags(i, stamp, _LABELS, tuple([0.9] * len(_LABELS)), "sim")),
+        ("/perceive/frame_result", msgs.FrameResult(i, stamp, "kitchen", i > 0, json.dumps(result))),
+        ("/perceive/detections", msgs.DetectionSet(i, stamp, w, h, "kitchen", dets, (), ())),
+        ("/lift/observations", _observations(i, stamp, rng, cam)),
+        ("/map/association", _association(i, stamp, rng)),
+        ("/map/events", _events(i, stamp)),
+        ("/map/edge_posterior", _posteriors(i, stamp, rng)),
     ]
-    dets = []
-    obs = []
-    decisions = []
-    for d in range(12):
-        k = d % len(labels)
-        box = tuple(float(v) for v in rng.random(4) * 400)
-        dets.append(
-            msgs.Detection(
-                d, labels[k], labels[k], roles[k], float(rng.random()), box, _rect_mask(rng, h, w), False, 1
-            )
-        )
-        pts = rng.standard_normal((int(rng.integers(50, 400)), 3)).astype(np.float32)
-        c = tuple(float(v) for v in pts.mean(0))
-        obs.append(
-            msgs.NodeObservation(d, labels[k], roles[k], 0.8, pts, c, c, c, 500, 0.9, 0.01, False)  # type: ignore[arg-type]
-        )
-        cands = tuple(
-            msgs.AssociationCandidate(f"U{j:04d}", float(rng.random()), 0.5, 0.3, 0.1, 0.4, 0.05, True)
-            for j in range(3)
-        )
-        decisions.append(
-            msgs.AssociationDecision(
-                d, roles[k], labels[k], msgs.AssociationOutcome.MATCHED, "U0001", 0.9, cands, ""
-            )
-        )
-    out.append(("/perceive/detections", msgs.DetectionSet(i, stamp, w, h, "kitchen", tuple(dets), (), ())))
-    out.append(("/perceive/tags", msgs.Tags(i, stamp, tuple(labels), tuple([0.9] * len(labels)), "sim")))
-    out.append(("/lift/observations", msgs.ObservationSet(i, stamp, i // 5, tuple(obs), ())))
-    out.append(("/map/associations", msgs.AssociationSet(i, stamp, tuple(decisions))))
-    nodes = tuple(
-        msgs.NodeUpdate(
-            f"U{j:04d}",
-            msgs.GraphOp.UPDATE,
-            "handle",
-            msgs.Role.U,
-            3,
-            (0.0, 0.0, 1.0),
-            (0.0, 0.0, 1.0),
-            (0.1, 0.1, 1.1),
-            5,
-            True,
-            "",
-        )
-        for j in range(6)
-    )
-    edges = tuple(
-        msgs.EdgeUpdate(
-            f"U{j:04d}",
-            "O0001",
-            msgs.EdgeType.OU,
-            msgs.GraphOp.UPDATE,
-            msgs.EdgeStatus.TENTATIVE,
-            1.2,
-            0.4,
-            0.5,
-            "pull to open",
-        )
-        for j in range(4)
-    )
-    out.append(("/map/graph_update", msgs.GraphUpdate(i, stamp, i // 5, nodes, edges)))
-    if i % 5 == 0:
+    if kf:
+        out.append(("/map/graph", _snapshot(i, stamp, rng)))
+        out.append(("/map/signature", _signature(i, stamp, rng)))
         cands = tuple(
             msgs.LoopCandidate(j, msgs.CandidateStream.VISUAL, 0.1, float("nan"), float("nan"), j)
             for j in range(8)
@@ -206,28 +408,15 @@ def stage_messages(
         )
     if i % 10 == 0:
         req = '{"messages":[{"role":"user","content":"' + "tags " * 100 + '"}],"model":"deepseek"}'
-        out.append(
-            (
-                "/perceive/llm",
-                msgs.LlmExchange(
-                    i,
-                    stamp,
-                    msgs.LlmCallKind.INCREMENTAL,
-                    "deepseek",
-                    "ab" * 32,
-                    0,
-                    req,
-                    "{}" * 400,
-                    "{}",
-                    "ok",
-                    1,
-                ),
-            )
+        ex = msgs.LlmExchange(
+            i, stamp, msgs.LlmCallKind.INCREMENTAL, "deepseek", "ab" * 32, 0, req, "{}" * 400, "{}", "ok", 1
         )
+        out.append(("/perceive/llm", msgs.LlmExchangeSet(i, stamp, (ex,))))
     for stage in ("track", "perceive", "lift", "map", "loop", "optimize"):
         out.append(
             (f"/{stage}/timing", msgs.StageTiming(i, stamp, stage, int(rng.integers(1e6, 3e7)), False))
         )
+    out.append(("/source/frame", msgs.FrameTick(i, stamp)))
     return out
 
 
@@ -285,6 +474,31 @@ def _read_small(path: Path, *, decode: bool) -> tuple[float, int]:
         phys = [c.topic for c in log.channels() if c.logical_topic in _SMALL_TOPICS and c.role == "primary"]
         for _ in log.iter_raw(phys):
             n += 1
+    return time.perf_counter() - t0, n
+
+
+def chunk_selection(path: Path, logical_topics: tuple[str, ...]) -> dict[str, float]:
+    """Chunks (and their uncompressed bytes) a read of ``logical_topics`` must decompress, vs the file.
+
+    The reader decompresses exactly the chunks whose message indexes list a requested channel.
+    """
+    lf = LogFile(path)
+    ids = {
+        c.id for c in lf.channels_by_id.values() if c.metadata.get("fslam.topic", c.topic) in logical_topics
+    }
+    read = [ci for ci in lf.chunk_indexes if ids & ci.message_index_offsets.keys()]
+    return {
+        "chunks_read": len(read),
+        "chunks_total": len(lf.chunk_indexes),
+        "mb_decompressed": sum(ci.uncompressed_size for ci in read) / 1e6,
+        "mb_total": sum(ci.uncompressed_size for ci in lf.chunk_indexes) / 1e6,
+    }
+
+
+def _read_map_inputs(path: Path) -> tuple[float, int]:
+    log = open_log(path)
+    t0 = time.perf_counter()
+    n = sum(len(b.messages) for b in log.iter_frames(list(MAP_REPLAY_TOPICS)))
     return time.perf_counter() - t0, n
 
 
@@ -395,6 +609,19 @@ def run(out_dir: Path, *, quick: bool = False, say: Callable[[str], None] = lamb
                 "decoded_msgs_per_s": dec_n / dec_s,
             }
             say(f"small read ({label}): {raw_n / raw_s:,.0f} raw msg/s, {dec_n / dec_s:,.0f} decoded msg/s")
+            if with_frames:
+                map_s, map_n = min(_read_map_inputs(path) for _ in range(2))
+                results["map_replay_read"] = {
+                    "messages": map_n,
+                    "decoded_msgs_per_s": map_n / map_s,
+                    "read_s": map_s,
+                    **chunk_selection(path, MAP_REPLAY_TOPICS),
+                }
+                m = results["map_replay_read"]
+                say(
+                    f"map-replay read: {m['chunks_read']} of {m['chunks_total']} chunks, "
+                    f"{m['mb_decompressed']:.1f} of {m['mb_total']:.1f} MB decompressed"
+                )
     return write_results(out_dir, "log", results, _markdown(results))
 
 
@@ -450,4 +677,18 @@ def _markdown(r: dict[str, Any]) -> str:
             f"{s['decoded_msgs_per_s']:,.0f} |"
         )
     lines += ["", "Target: ≥ 50,000 messages/s, also when the file holds the image chunks.", ""]
+    m = r.get("map_replay_read")
+    if m:
+        lines += [
+            "## What a replay from the mapper reads",
+            "",
+            f"Topics {', '.join(f'`{t}`' for t in MAP_REPLAY_TOPICS)} of the file with images: the "
+            "observations are in the mid lane, so only small- and mid-lane chunks are decompressed.",
+            "",
+            "| chunks read | chunks in file | MB decompressed | MB in file (uncompressed) | decoded msgs/s |",
+            "|---|---|---|---|---|",
+            f"| {m['chunks_read']} | {m['chunks_total']} | {m['mb_decompressed']:.1f} | {m['mb_total']:.1f} | "
+            f"{m['decoded_msgs_per_s']:,.0f} |",
+            "",
+        ]
     return "\n".join(lines)

@@ -34,8 +34,12 @@ _STAGE_ORDER = ("track", "perceive", "lift", "map", "loop", "optimize")
 
 
 def _colors(n: int) -> list[Any]:
-    cmap = plt.get_cmap("tab10")
-    return [cmap(i % 10) for i in range(n)]
+    """``n`` distinct colours: tab10 up to 10, tab20 up to 20 (then repeating)."""
+    if n <= 10:
+        cmap = plt.get_cmap("tab10")
+        return [cmap(i) for i in range(n)]
+    cmap = plt.get_cmap("tab20")
+    return [cmap(i % 20) for i in range(n)]
 
 
 def _save(fig: Any, path: Path) -> Path:

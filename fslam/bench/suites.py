@@ -24,6 +24,7 @@ SUITES: dict[str, str] = {
     "synthetic": "fslam.bench.eval_suite:synthetic",
     "quick": "fslam.bench.eval_suite:quick",
     "eval": "fslam.bench.eval_suite:evaluator",
+    "mapper": "fslam.bench.mapper_suite:run",
 }
 
 

@@ -1,17 +1,22 @@
 """Evaluate a log: ATE of its trajectory and Recall@K of its final functional graph.
 
-Trajectories are recomposed from the log as the replay contract says geometry must be: every keyframe
-pose is the latest optimised pose (``/optimize/poses``) where the optimiser has one, and otherwise its
-reference keyframe's latest pose composed with the recorded ``T_kf_cam``; "odometry" is the same
-composition with no optimised pose at all. The ground truth comes from the log (``/gt/pose`` per frame,
-``ground_truth/fungraph/*`` attachments), so a log evaluates on its own.
+World geometry is recomposed from the log as the replay contract says it must be
+(:func:`keyframe_poses`): every keyframe pose is the latest optimised pose (the last
+``/optimize/poses`` that has the keyframe, a Sim(3) when its ``scale`` is not 1) where the optimiser
+has one, and otherwise its reference keyframe's latest pose composed with the recorded ``T_kf_cam``;
+"odometry" is the same composition with no optimised pose at all. The trajectories and the predicted
+graph's node boxes (rebuilt from each node's anchor keyframe) use the same poses. The ground truth
+comes from the log (``/gt/pose`` per frame, ``ground_truth/fungraph/*`` attachments), so a log
+evaluates on its own.
 """
 
 from __future__ import annotations
 
 import enum
 import json
+import math
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,19 +27,25 @@ from fslam.config import setting
 from fslam.eval.ate import AlignMode, AteConfig, AteResult, Trajectory, compute_ate
 from fslam.eval.errors import EvalError
 from fslam.eval.profiles import EvalConfig
+from fslam.geom.sim3 import Sim3
 from fslam.graph.model import AABB, EdgeStatus, FunctionalGraph, GraphEdge, GraphNode
 from fslam.log.reader import Log
-from fslam.msgs import GraphSnapshot, PoseUpdate, TrackingResult, codec_for
+from fslam.msgs import GraphSnapshot, PoseUpdate, SnapshotNode, TrackingResult, codec_for
 
 __all__ = [
+    "GraphReadout",
     "LogEvalConfig",
     "LogEvaluation",
     "PoseSetting",
     "TrajectorySet",
     "evaluate_log",
+    "final_snapshot",
+    "keyframe_poses",
     "log_ground_truth_graph",
     "log_predicted_graph",
     "log_trajectories",
+    "node_world_box",
+    "optimized_keyframe_poses",
 ]
 
 
@@ -43,6 +54,13 @@ class PoseSetting(enum.StrEnum):
 
     GT = "gt"  # the run used ground-truth poses: no alignment
     ESTIMATED = "estimated"  # align with the Sim(3) of the ATE step
+
+
+class GraphReadout(enum.StrEnum):
+    """Which form of the predicted graph is evaluated and exported."""
+
+    OU = "ou"  # the paper's readout: O-C-U chains collapsed to element → object relations
+    OCU = "ocu"  # the mapper's internal O-C-U hierarchy as it is
 
 
 class FrameSet(enum.StrEnum):
@@ -62,6 +80,9 @@ class LogEvalConfig:
         PoseSetting.ESTIMATED, "Graph metrics: gt (no alignment) or estimated (ATE Sim(3) alignment)."
     )
     graph: EvalConfig = field(default_factory=EvalConfig)
+    readout: GraphReadout = setting(
+        GraphReadout.OU, "Graph readout: ou (O-C-U chains collapsed to unit → object) or ocu (internal)."
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,46 +141,72 @@ def _gt_poses(log: Log) -> dict[int, tuple[int, np.ndarray]]:
     return out
 
 
-def log_trajectories(log: Log, *, frames: FrameSet = FrameSet.KEYFRAMES) -> TrajectorySet:
-    """Recompose the estimated trajectories of a log (see the module docstring)."""
-    tracks: list[TrackingResult] = (
-        log.read_topic("/track/result") if "/track/result" in log.logical_topics() else []
-    )
-    if not tracks:
-        raise EvalError(f"{log.path}: no /track/result channel; nothing to evaluate")
-    updates: list[PoseUpdate] = (
-        log.read_topic("/optimize/poses") if "/optimize/poses" in log.logical_topics() else []
-    )
-    final: dict[int, np.ndarray] = {}
-    if updates:
-        last = updates[-1]
-        final = {int(k): np.asarray(T) for k, T in zip(last.kf_ids, last.T_world_kf, strict=True)}
-    opt: dict[int, np.ndarray] = {}
-    odo: dict[int, np.ndarray] = {}
-    kf_frame: dict[int, TrackingResult] = {}
+def optimized_keyframe_poses(updates: Sequence[PoseUpdate]) -> dict[int, Sim3]:
+    """Each keyframe's pose in the last update that has it (``p_world = scale · R p_kf + t``)."""
+    out: dict[int, Sim3] = {}
+    for u in updates:
+        for k, T, scale in zip(u.kf_ids, u.T_world_kf, u.scale, strict=True):
+            out[int(k)] = Sim3.from_T(np.asarray(T, dtype=np.float64), float(scale))
+    return out
+
+
+def keyframe_poses(tracks: Sequence[TrackingResult], updates: Sequence[PoseUpdate] = ()) -> dict[int, Sim3]:
+    """The latest world pose of every keyframe: optimised where an update has it, else the chain.
+
+    A keyframe that some ``/optimize/poses`` update holds takes its pose from the last such update
+    (with the update's Sim(3) scale). Any other keyframe is its reference keyframe's latest pose
+    composed with the recorded ``T_kf_cam`` of the frame that created it; the first keyframe (and a
+    chain restart, whose reference is unknown) starts from its tracking-time ``T_world_cam``. With no
+    updates this is the odometry-only composition. Keyframes that only the optimiser knows (no
+    tracking result in ``tracks``) are included with their optimised pose.
+
+    Args:
+        tracks: ``/track/result`` messages in frame order.
+        updates: ``/optimize/poses`` messages in frame order.
+    """
+    latest = optimized_keyframe_poses(updates)
+    out: dict[int, Sim3] = {}
     for t in tracks:
         if not t.is_keyframe:
             continue
         k = t.new_kf_id
-        kf_frame[k] = t
-        if k == t.kf_id or t.kf_id not in opt:  # the first keyframe (or a chain restart)
-            odo[k] = np.asarray(t.T_world_cam)
-            opt[k] = final.get(k, np.asarray(t.T_world_cam))
+        opt = latest.get(k)
+        if opt is not None:
+            out[k] = opt
+        elif k == t.kf_id or t.kf_id not in out:  # the first keyframe (or a chain restart)
+            out[k] = Sim3.from_T(np.asarray(t.T_world_cam, dtype=np.float64))
         else:
-            odo[k] = odo[t.kf_id] @ t.T_kf_cam
-            opt[k] = final.get(k, opt[t.kf_id] @ t.T_kf_cam)
+            out[k] = out[t.kf_id].compose(Sim3.from_T(np.asarray(t.T_kf_cam, dtype=np.float64)))
+    for k, pose in latest.items():
+        out.setdefault(k, pose)
+    return out
+
+
+def _read(log: Log, topic: str) -> list[Any]:
+    return log.read_topic(topic) if topic in log.logical_topics() else []
+
+
+def log_trajectories(log: Log, *, frames: FrameSet = FrameSet.KEYFRAMES) -> TrajectorySet:
+    """Recompose the estimated trajectories of a log (see :func:`keyframe_poses`)."""
+    tracks: list[TrackingResult] = _read(log, "/track/result")
+    if not tracks:
+        raise EvalError(f"{log.path}: no /track/result channel; nothing to evaluate")
+    updates: list[PoseUpdate] = _read(log, "/optimize/poses")
+    opt = keyframe_poses(tracks, updates)
+    odo = keyframe_poses(tracks)
+    kf_frame = {t.new_kf_id: t for t in tracks if t.is_keyframe}
     if frames is FrameSet.KEYFRAMES:
-        ks = sorted(opt)
+        ks = sorted(kf_frame)
         stamps = np.array([kf_frame[k].stamp_ns for k in ks])
         frame_ids = [kf_frame[k].frame for k in ks]
-        T_opt = np.stack([opt[k] for k in ks])
-        T_odo = np.stack([odo[k] for k in ks])
+        T_opt = np.stack([opt[k].rigid() for k in ks])
+        T_odo = np.stack([odo[k].rigid() for k in ks])
     else:
-        usable = [t for t in tracks if t.kf_id in opt]
+        usable = [t for t in tracks if t.kf_id in kf_frame]
         stamps = np.array([t.stamp_ns for t in usable])
         frame_ids = [t.frame for t in usable]
-        T_opt = np.stack([opt[t.kf_id] @ t.T_kf_cam for t in usable])
-        T_odo = np.stack([odo[t.kf_id] @ t.T_kf_cam for t in usable])
+        T_opt = np.stack([opt[t.kf_id].apply_to_pose(t.T_kf_cam) for t in usable])
+        T_odo = np.stack([odo[t.kf_id].apply_to_pose(t.T_kf_cam) for t in usable])
     gt_poses = _gt_poses(log)
     gt = None
     if gt_poses:
@@ -173,18 +220,59 @@ def log_trajectories(log: Log, *, frames: FrameSet = FrameSet.KEYFRAMES) -> Traj
     )
 
 
-def log_predicted_graph(log: Log) -> FunctionalGraph | None:
-    """The final functional graph of a log (its last ``/map/graph`` snapshot), or None without a mapper."""
+def final_snapshot(snapshots: Sequence[GraphSnapshot]) -> GraphSnapshot | None:
+    """The last snapshot marked ``final`` (the end of the run), else the last one; None when empty."""
+    finals = [s for s in snapshots if s.final]
+    if finals:
+        return finals[-1]
+    return snapshots[-1] if snapshots else None
+
+
+def _finite3(v: tuple[float, float, float]) -> bool:
+    return all(math.isfinite(x) for x in v)
+
+
+def node_world_box(node: SnapshotNode, poses: dict[int, Sim3]) -> tuple[AABB, str] | None:
+    """A snapshot node's world box and where it came from, or None when it has no geometry.
+
+    An anchored node (``anchor_kf >= 0`` with a finite anchor box and a known keyframe pose) gets the
+    world AABB of its anchor box's 8 corners under the latest pose of its anchor keyframe
+    (``"anchor"``); any other node keeps the world box logged with the snapshot (``"logged"``).
+    """
+    if node.anchor_kf >= 0 and _finite3(node.box_min_anchor) and _finite3(node.box_max_anchor):
+        pose = poses.get(node.anchor_kf)
+        if pose is not None:
+            box = AABB(node.box_min_anchor, node.box_max_anchor, frame=f"kf{node.anchor_kf}")
+            return box.transformed(pose.rigid(), pose.scale, frame="world"), "anchor"
+    if _finite3(node.box_min_world) and _finite3(node.box_max_world):
+        return AABB(node.box_min_world, node.box_max_world, frame="world"), "logged"
+    return None
+
+
+def log_predicted_graph(log: Log, readout: GraphReadout = GraphReadout.OU) -> FunctionalGraph | None:
+    """The final functional graph of a log, its geometry recomposed from the latest keyframe poses.
+
+    The snapshot is the final one on ``/map/graph`` (:func:`final_snapshot`); node boxes come from
+    :func:`node_world_box` with :func:`keyframe_poses` of the log. Nodes without any geometry (and
+    the edges that touch them) are left out; ``meta`` counts them. With the ``ou`` readout (default) the
+    O-C-U chains are collapsed to element → object relations (:meth:`FunctionalGraph.collapse_ocu`).
+    None without a mapper.
+    """
     if "/map/graph" not in log.logical_topics():
         return None
-    snaps: list[GraphSnapshot] = log.read_topic("/map/graph")
-    if not snaps:
+    s = final_snapshot(log.read_topic("/map/graph"))
+    if s is None:
         return None
-    s = snaps[-1]
-    nodes = [
-        GraphNode(n.node_id, n.label, n.role, AABB(n.box_min_world, n.box_max_world, frame="world"))
-        for n in s.nodes
-    ]
+    poses = keyframe_poses(_read(log, "/track/result"), _read(log, "/optimize/poses"))
+    nodes = []
+    for n in s.nodes:
+        placed = node_world_box(n, poses)
+        if placed is None:
+            continue
+        box, how = placed
+        extra = {"anchor_kf": n.anchor_kf, "geom_source": n.geom_source.value, "world_box": how}
+        nodes.append(GraphNode(n.node_id, n.label, n.role, box, extra=extra))
+    kept = {n.node_id for n in nodes}
     edges = [
         GraphEdge(
             e.src,
@@ -193,11 +281,20 @@ def log_predicted_graph(log: Log) -> FunctionalGraph | None:
             e.relation_text,
             status=EdgeStatus.COMMITTED if e.status.value == "committed" else EdgeStatus.TENTATIVE,
             evidence_score=float(e.support),
+            committed_kf=e.committed_kf,
+            extra={"collapsed_text": e.collapsed_text} if e.collapsed_text else {},
         )
         for e in s.edges
-        if e.status.value != "removed"
+        if e.status.value != "removed" and e.src in kept and e.dst in kept
     ]
-    return FunctionalGraph(nodes, edges, frame="world", meta={"log": str(log.path), "frame": s.frame})
+    meta = {
+        "log": str(log.path),
+        "frame": s.frame,
+        "final": s.final,
+        "nodes_without_geometry": len(s.nodes) - len(nodes),
+    }
+    graph = FunctionalGraph(nodes, edges, frame="world", meta={**meta, "readout": readout.value})
+    return graph.collapse_ocu() if readout is GraphReadout.OU else graph
 
 
 def log_ground_truth_graph(log: Log) -> Any | None:
@@ -249,7 +346,7 @@ def evaluate_log(log: Log, config: LogEvalConfig | None = None) -> LogEvaluation
     if traj.ground_truth is not None:
         ate["optimized"] = compute_ate(traj.optimized, traj.ground_truth, cfg.ate)
         ate["odometry"] = compute_ate(traj.odometry, traj.ground_truth, cfg.ate)
-    pred = log_predicted_graph(log)
+    pred = log_predicted_graph(log, cfg.readout)
     note = ""
     results: tuple[Any, ...] = ()
     if pred is None:

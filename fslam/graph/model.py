@@ -320,6 +320,48 @@ class FunctionalGraph:
             nodes.append(replace(n, box=n.box.transformed(M, scale, new_frame), points=pts))
         return FunctionalGraph(tuple(nodes), self.edges, new_frame, self.meta)
 
+    def collapse_ocu(self) -> FunctionalGraph:
+        """The O-U readout of the internal O-C-U hierarchy (paper supplementary § Functional Graph
+        Representation): every C-U edge ``U → C`` whose carrier has an O-C edge ``C → O`` becomes the
+        element-object relation ``U → O``; O-C, O-U and remote edges stay.
+
+        The new edge takes the C-U edge's ``extra["collapsed_text"]`` (the unit-object relation text of
+        the LLM structure) when present, else the C-U text; it is committed only when both links are, and
+        its evidence is the weaker link's. A unit that already has a direct edge to that object keeps only
+        the direct one. A C-U edge whose carrier has no object parent stays as it is.
+        """
+        oc: dict[str, GraphEdge] = {}
+        for e in self.edges:
+            if e.edge_type is EdgeType.OC and e.src not in oc:
+                oc[e.src] = e
+        direct = {(e.src, e.dst) for e in self.edges if e.edge_type is EdgeType.OU}
+        out: list[GraphEdge] = []
+        seen: set[tuple[str, str]] = set()
+        for e in self.edges:
+            if e.edge_type is not EdgeType.CU or e.dst not in oc:
+                out.append(e)
+                continue
+            up = oc[e.dst]
+            key = (e.src, up.dst)
+            if key in direct or key in seen:
+                continue
+            seen.add(key)
+            both = e.committed and up.committed
+            out.append(
+                GraphEdge(
+                    e.src,
+                    up.dst,
+                    EdgeType.OU,
+                    str(e.extra.get("collapsed_text") or e.relation_text),
+                    status=EdgeStatus.COMMITTED if both else EdgeStatus.TENTATIVE,
+                    support_count=min(e.support_count, up.support_count),
+                    evidence_score=min(e.evidence_score, up.evidence_score),
+                    committed_kf=max(e.committed_kf, up.committed_kf) if both else -1,
+                    extra={"collapsed_from": e.dst},
+                )
+            )
+        return self.with_edges(out)
+
     def with_nodes(self, nodes: Iterable[GraphNode]) -> FunctionalGraph:
         """The same edges over other nodes (validated again)."""
         return FunctionalGraph(tuple(nodes), self.edges, self.frame, self.meta)

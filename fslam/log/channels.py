@@ -3,9 +3,10 @@
 A *logical topic* (``/track/result``) is what a stage emits. A codec turns one message on a logical
 topic into one or more *physical* MCAP channels: the primary channel(s) it is decoded from, and
 optional *view* channels in Foxglove schemas so that Foxglove and ``rerun mcap convert`` show
-images, cameras and poses without fslam. Large payloads go to the *bulk* lane, everything else to
-the *small* lane; the writer keeps the lanes in separate chunks, so reading the small stage channels
-never decompresses image data.
+images, cameras and poses without fslam. Each channel belongs to a chunk *lane*, and the writer keeps
+the lanes in separate chunks: *bulk* (images, depth, masks, pointmaps, features), *mid* (stage data a
+map-only replay reads: the lifted observations with their 3D support), *small* (everything else). A
+replay from the mapper then reads the small and mid chunks and never decompresses image data.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ __all__ = [
     "Lane",
     "ProtoCodec",
     "codec_for_topic",
+    "lane_of",
 ]
 
 META_TOPIC = "fslam.topic"
@@ -47,10 +49,19 @@ META_LANE = "fslam.lane"
 
 
 class Lane(enum.StrEnum):
-    """Chunk lane of a channel."""
+    """Chunk lane of a channel, lightest first (the writer's crash-safety order is heaviest first)."""
 
-    SMALL = "small"
-    BULK = "bulk"
+    SMALL = "small"  # decisions, poses, ticks, timings: what every replay reads
+    MID = "mid"  # stage data read by map-only replays (observations with 3D support)
+    BULK = "bulk"  # images, depth, masks, pointmaps, keyframe features, cassettes (masks, tensors)
+
+    @property
+    def weight(self) -> int:
+        """0 for small, 1 for mid, 2 for bulk."""
+        return _LANE_WEIGHT[self]
+
+
+_LANE_WEIGHT = {Lane.SMALL: 0, Lane.MID: 1, Lane.BULK: 2}
 
 
 class ImageFormat(enum.StrEnum):
@@ -96,16 +107,20 @@ class Codec(Protocol):
         ...
 
 
-_BULK_TYPES: frozenset[type] = frozenset(
-    {
-        msgs.PointMap,
-        msgs.KeyframeFeatures,
-        msgs.DetectionSet,
-        msgs.ObservationSet,
-        msgs.GroundTruthMasks,
-        msgs.CassetteRecord,  # segmenter and backbone responses carry masks and tensors
-    }
-)
+#: Lanes of the message types that do not go to the small lane.
+_TYPE_LANES: Mapping[type, Lane] = {
+    msgs.PointMap: Lane.BULK,
+    msgs.KeyframeFeatures: Lane.BULK,
+    msgs.DetectionSet: Lane.BULK,
+    msgs.GroundTruthMasks: Lane.BULK,
+    msgs.CassetteRecord: Lane.BULK,  # segmenter and backbone responses carry masks and tensors
+    msgs.ObservationSet: Lane.MID,  # point arrays, read by every replay from the mapper on
+}
+
+
+def lane_of(message_type: type) -> Lane:
+    """The chunk lane of a message type's primary channel."""
+    return _TYPE_LANES.get(message_type, Lane.SMALL)
 
 
 class ProtoCodec:
@@ -125,7 +140,7 @@ class ProtoCodec:
             topic=self.topic,
             schema_name=msgs.schema_name(self.message_type),
             schema_data=self._codec.schema_data(),
-            lane=Lane.BULK if self.message_type in _BULK_TYPES else Lane.SMALL,
+            lane=lane_of(self.message_type),
             metadata={
                 META_TOPIC: self.topic,
                 META_VERSION: str(msgs.schema_version(self.message_type)),

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from fslam.log.reader import Log
+from fslam.log.runinfo import END_FINISH_FRAME
 
 __all__ = ["ChannelSummary", "LogInfo", "log_info"]
 
@@ -44,6 +45,9 @@ class LogInfo:
         duration_s: Last minus first log time.
         attachments: Attachment names.
         end_status: Status in the end record (``complete``, ``stopped``, ``error: ...``), or empty.
+        finish_frame: The end-of-run pseudo-frame (= ``frames``) when the stages' ``finish`` step
+            completed (``fslam.end`` ``finish_frame``); None for logs without one (older, interrupted,
+            or truncated ones, whose repair drops a partial end-of-run step).
     """
 
     path: str
@@ -62,6 +66,7 @@ class LogInfo:
     duration_s: float
     attachments: list[str]
     end_status: str
+    finish_frame: int | None = None
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-serialisable form."""
@@ -110,4 +115,10 @@ def log_info(log: Log) -> LogInfo:
         duration_s=0.0 if start is None or end is None else (end - start) / 1e9,
         attachments=sorted(log.attachments()),
         end_status=top.end.get("status", ""),
+        finish_frame=_finish_frame(top.end),
     )
+
+
+def _finish_frame(end: dict[str, str]) -> int | None:
+    value = end.get(END_FINISH_FRAME, "")
+    return int(value) if value.isdigit() else None

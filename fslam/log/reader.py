@@ -259,7 +259,7 @@ class LogFile:
                 except Exception as exc:
                     self.truncation_note = f"record at byte {pos - 9 - length} is damaged ({exc})"
                     break
-        messages.sort(key=lambda m: (m[0], m[1]))
+        messages.sort(key=lambda m: (m[0], m[3], m[1]))  # log time, frame (sequence), file order
         self._messages = messages
         if messages:
             self.time_range = (messages[0][0], messages[-1][0])
@@ -290,7 +290,11 @@ class LogFile:
         return out
 
     def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
-        """Encoded messages of the given physical topics (all when None), in log-time order."""
+        """Encoded messages of the given physical topics (all when None), in log-time order.
+
+        Ties in log time are ordered by sequence (the frame index), then by file position, so the
+        end-of-run pseudo-frame (which shares the last frame's stamp) always follows the last frame.
+        """
         wanted = None if topics is None else set(topics)
         if self._messages is not None:
             ids = (
@@ -310,24 +314,26 @@ class LogFile:
         yield from self._iter_chunks(ids)
 
     def _iter_chunks(self, ids: set[int]) -> Iterator[RawMessage]:
-        """Messages of channel ``ids`` from the chunks that hold any, merged in log-time order.
+        """Messages of channel ``ids`` from the chunks that hold any, merged in (log time, sequence) order.
 
-        Faster than ``SeekingReader.iter_messages`` because it skips record objects: chunk payloads
-        are parsed with ``struct`` directly.
+        Only chunks whose message indexes list a requested channel are read and decompressed (so a
+        read of small-lane topics never touches the bulk lane). Faster than
+        ``SeekingReader.iter_messages`` because it skips record objects: chunk payloads are parsed
+        with ``struct`` directly.
         """
         chunks = sorted(
             (c for c in self.chunk_indexes if ids & c.message_index_offsets.keys()),
             key=lambda c: (c.message_start_time, c.chunk_start_offset),
         )
         topics = {cid: self.channels_by_id[cid].topic for cid in ids}
-        heap: list[tuple[int, int, int, RawMessage]] = []
+        heap: list[tuple[int, int, int, int, RawMessage]] = []
         unpack_head = struct.Struct("<BQ").unpack_from
         unpack_msg = struct.Struct("<HIQQ").unpack_from
         msg_op = int(Opcode.MESSAGE)
         with open(self.path, "rb") as f:
             for ci in chunks:
                 while heap and heap[0][0] < ci.message_start_time:
-                    yield heapq.heappop(heap)[3]
+                    yield heapq.heappop(heap)[4]
                 f.seek(ci.chunk_start_offset + 9)
                 chunk = Chunk.read(ReadDataStream(f))
                 data = _decompress(chunk, self.path)
@@ -341,12 +347,13 @@ class LogFile:
                         if cid in ids:
                             payload = bytes(view[body + 22 : body + length])
                             heapq.heappush(
-                                heap, (log_time, order, pos, RawMessage(topics[cid], log_time, seq, payload))
+                                heap,
+                                (log_time, seq, order, pos, RawMessage(topics[cid], log_time, seq, payload)),
                             )
                     pos = body + length
                 del view
         while heap:
-            yield heapq.heappop(heap)[3]
+            yield heapq.heappop(heap)[4]
 
     def attachments(self) -> list[Attachment]:
         """All attachments of the file."""
@@ -409,7 +416,7 @@ class Log:
         return out
 
     def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
-        """Encoded messages of physical topics in log-time order, each from the file that owns it."""
+        """Encoded messages of physical topics in (log time, sequence) order, each from the file that owns it."""
         wanted = set(self._source) if topics is None else set(topics) & set(self._source)
         per_file: dict[int, set[str]] = {}
         for t in wanted:
@@ -419,7 +426,7 @@ class Log:
             ts = per_file.get(id(lf))
             if ts:
                 streams.append(_keyed(lf.iter_raw(ts), rank))
-        for _, _, _, m in heapq.merge(*streams):
+        for *_, m in heapq.merge(*streams):
             yield m
 
     def codec(self, logical_topic: str) -> Codec:
@@ -526,9 +533,9 @@ def _decompress(chunk: Chunk, path: Path) -> bytes:
     raise LogError(f"{path}: chunk compression {chunk.compression!r} is not supported")
 
 
-def _keyed(it: Iterator[RawMessage], rank: int) -> Iterator[tuple[int, int, int, RawMessage]]:
+def _keyed(it: Iterator[RawMessage], rank: int) -> Iterator[tuple[int, int, int, int, RawMessage]]:
     for i, m in enumerate(it):
-        yield m.log_time, rank, i, m
+        yield m.log_time, m.sequence, rank, i, m
 
 
 def _resolve_parent(child: LogFile, *, verify_hash: bool) -> Path:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from fslam.log.errors import LogError
 from fslam.log.reader import LogFile
-from fslam.log.runinfo import END_METADATA, RUN_METADATA
+from fslam.log.runinfo import END_FINISH_FRAME, END_METADATA, RUN_METADATA
 from fslam.log.writer import LogConfig, LogWriter
 
 __all__ = ["RepairResult", "repair_log"]
@@ -36,7 +36,11 @@ def repair_log(path: str | Path, out: str | Path, config: LogConfig | None = Non
 
     Frames after the last ``/source/frame`` tick were cut short by the crash (the tick is written
     last in each frame) and are dropped, so every frame of the repaired log is whole and it can be
-    replayed. The input is only read; ``out`` must not exist.
+    replayed. The end-of-run pseudo-frame (frame = tick count, no tick) is kept only when the file
+    still has its ``fslam.end`` record naming it (``finish_frame``): the writer puts that record
+    after every chunk, so the whole step is on disk. Otherwise (killed before or during the step)
+    the repaired log simply lacks it. A complete input is copied whole. The input is only read;
+    ``out`` must not exist.
     """
     src = LogFile(path)
     out_path = Path(out)
@@ -44,12 +48,16 @@ def repair_log(path: str | Path, out: str | Path, config: LogConfig | None = Non
         raise LogError(f"{out_path}: repair never writes over its input; choose another output")
     ticks = [m.sequence for m in src.iter_raw([TICK_TOPIC])]
     last = max(ticks) if ticks else None
+    keep_finish = (
+        src.truncated and last is not None and src.end.get(END_FINISH_FRAME) == str(last + 1)
+    )  # the end record is written after every chunk: the end-of-run step is all there
+    keep_until = None if last is None else last + 1 if keep_finish else last
     writer = LogWriter(out_path, src.run_info, config)
     n = dropped = 0
     try:
         defs = {c.topic: c.to_def() for c in src.channel_infos()}
         for m in src.iter_raw():
-            if src.truncated and last is not None and m.sequence > last:
+            if src.truncated and keep_until is not None and m.sequence > keep_until:
                 dropped += 1  # a frame the crash cut short: no tick, so not all of it was written
                 continue
             writer.write_raw(defs[m.topic], m.log_time, m.sequence, m.data)
@@ -64,6 +72,8 @@ def repair_log(path: str | Path, out: str | Path, config: LogConfig | None = Non
         writer.close({"status": f"error: {exc}"})
         raise
     end = dict(src.end)
+    if src.truncated and not keep_finish:
+        end.pop(END_FINISH_FRAME, None)
     end.update(
         {
             "status": end.get("status", "truncated") if not src.truncated else "repaired",

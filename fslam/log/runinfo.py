@@ -10,13 +10,15 @@ from typing import Any
 
 from fslam.log.errors import LogError, SchemaVersionError
 
-__all__ = ["FORMAT_VERSION", "ParentRef", "RunInfo", "StageMode", "StageRun"]
+__all__ = ["END_FINISH_FRAME", "FORMAT_VERSION", "ParentRef", "RunInfo", "StageMode", "StageRun"]
 
 #: Version of the fslam log layout (channels, metadata records). Readers refuse newer ones.
 FORMAT_VERSION = 1
 
 RUN_METADATA = "fslam.run"
 END_METADATA = "fslam.end"
+#: Key of the ``fslam.end`` record naming the end-of-run pseudo-frame once the stages' ``finish`` completed.
+END_FINISH_FRAME = "finish_frame"
 PROFILE = "fslam"
 
 

@@ -1,16 +1,18 @@
-"""The run writer: MCAP with two chunk lanes, written on a background thread.
+"""The run writer: MCAP with three chunk lanes, written on a background thread.
 
 Why not ``mcap.writer.Writer``: it has a single chunk builder, so image, depth and feature payloads
 share chunks with the small decision channels, and a topic-filtered read of the small channels must
-decompress every image (ecosystem.md, MCAP pitfall 1). This writer keeps a *small* and a *bulk* lane
-with their own chunks, and uses the mcap library's record classes for every byte it writes.
+decompress every image (ecosystem.md, MCAP pitfall 1). This writer keeps a *small*, a *mid* and a
+*bulk* lane (:class:`~fslam.log.channels.Lane`) with their own chunks, and uses the mcap library's
+record classes for every byte it writes. A replay from the mapper reads small and mid chunks only.
 
 Crash safety: every finished chunk is written together with its message indexes and flushed to the
 operating system, and the small lane is also closed every ``flush_every_frames`` frames; a SIGKILL
-loses at most the unfinished chunks (and the messages still queued for the writer thread). A small-lane
-chunk is only written after the bulk lane's pending chunk, so the per-frame ``/source/frame`` tick
-(written last in each frame) marks frames that were recorded completely. ``fslam repair`` rebuilds
-the summary of such a file.
+loses at most the unfinished chunks (and the messages still queued for the writer thread). A lane's
+chunk is only written after the pending chunks of every heavier lane (bulk before mid before small),
+so when a message survives a crash, every message of a heavier lane queued before it survives too.
+In particular the per-frame ``/source/frame`` tick (small lane, written last in each frame) marks
+frames that were recorded completely. ``fslam repair`` rebuilds the summary of such a file.
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ class LogConfig:
 
     compression: Compression = setting(Compression.ZSTD, "Chunk compression: none, lz4 or zstd.")
     small_chunk_bytes: int = setting(256 * 1024, "Target uncompressed size of small-lane chunks (bytes).")
+    mid_chunk_bytes: int = setting(1024 * 1024, "Target uncompressed size of mid-lane chunks (bytes).")
     bulk_chunk_bytes: int = setting(4 * 1024 * 1024, "Target uncompressed size of bulk-lane chunks (bytes).")
     flush_every_frames: int = setting(
         10, "Close the small-lane chunk every N frames, bounding what a crash can lose (0 = size only)."
@@ -87,6 +90,7 @@ class LogConfig:
 
     def __post_init__(self) -> None:
         check_range("log.small_chunk_bytes", self.small_chunk_bytes, lo=1024)
+        check_range("log.mid_chunk_bytes", self.mid_chunk_bytes, lo=1024)
         check_range("log.bulk_chunk_bytes", self.bulk_chunk_bytes, lo=1024)
         check_range("log.flush_every_frames", self.flush_every_frames, lo=0)
         check_range("log.queue_size", self.queue_size, lo=1)
@@ -121,7 +125,7 @@ class _LaneBuilder:
 
 
 class _McapFile:
-    """Low-level MCAP file writer with two chunk lanes (runs on the writer thread)."""
+    """Low-level MCAP file writer with three chunk lanes (runs on the writer thread)."""
 
     def __init__(self, stream: IO[bytes], config: LogConfig) -> None:
         self.stream = stream
@@ -130,7 +134,12 @@ class _McapFile:
         self.schemas: dict[tuple[str, bytes], Schema] = {}
         self.channels: dict[str, Channel] = {}
         self.channel_lane: dict[int, Lane] = {}
-        self.lanes = {Lane.SMALL: _LaneBuilder(), Lane.BULK: _LaneBuilder()}
+        self.lanes = {lane: _LaneBuilder() for lane in Lane}
+        self.limits = {
+            Lane.SMALL: config.small_chunk_bytes,
+            Lane.MID: config.mid_chunk_bytes,
+            Lane.BULK: config.bulk_chunk_bytes,
+        }
         self.chunk_indexes: list[ChunkIndex] = []
         self.attachment_indexes: list[AttachmentIndex] = []
         self.metadata_indexes: list[MetadataIndex] = []
@@ -204,18 +213,18 @@ class _McapFile:
         lane = self.channel_lane[channel_id]
         builder = self.lanes[lane]
         builder.add(msg)
-        limit = self.config.small_chunk_bytes if lane is Lane.SMALL else self.config.bulk_chunk_bytes
-        if builder.size() >= limit:
+        if builder.size() >= self.limits[lane]:
             self.finish_chunk(lane)
 
     def finish_chunk(self, lane: Lane) -> None:
         builder = self.lanes[lane]
         if builder.count == 0:
             return
-        if lane is Lane.SMALL:
-            # Bulk data goes to disk before the small chunk that follows it, so a frame tick that
-            # survives a crash implies that all of its frame's messages survived too.
-            self.finish_chunk(Lane.BULK)
+        # Heavier lanes go to disk before the lighter chunk that follows them (bulk, then mid, then
+        # small), so a frame tick that survives a crash implies that all of its frame's messages did.
+        for heavier in Lane:
+            if heavier.weight > lane.weight:
+                self.finish_chunk(heavier)
         data = builder.records.end()
         comp = self.config.compression
         if comp is Compression.ZSTD:
@@ -289,8 +298,8 @@ class _McapFile:
         self.stream.flush()
 
     def finish(self) -> None:
-        self.finish_chunk(Lane.SMALL)
-        self.finish_chunk(Lane.BULK)
+        for lane in Lane:
+            self.finish_chunk(lane)
         DataEnd(data_section_crc=0).write(self.rb)
         self._emit()
         summary_start = self.offset
@@ -405,7 +414,7 @@ class LogWriter:
         self._queue.put(("d", name, dict(data)))
 
     def close(self, end: Mapping[str, str] | None = None) -> None:
-        """Write the end record and the summary, and close the file.
+        """Write the pending chunks, then the end record and the summary, and close the file.
 
         Args:
             end: The ``fslam.end`` record (frames, status); ``status`` defaults to ``complete``.
@@ -414,6 +423,8 @@ class LogWriter:
             return
         record = {"status": "complete"}
         record.update(end or {})
+        # Every chunk goes to disk before the end record, so a file that has it holds all the data.
+        self._queue.put(("c",))
         self._queue.put(("d", END_METADATA, record))
         self._queue.put(_STOP)
         self._thread.join()
@@ -462,6 +473,9 @@ class LogWriter:
             if n and self._frames_since_flush >= n:
                 self._file.finish_chunk(Lane.SMALL)
                 self._frames_since_flush = 0
+        elif kind == "c":
+            for lane in Lane:
+                self._file.finish_chunk(lane)
         elif kind == "a":
             _, name, media_type, data, log_time = item
             self._file.add_attachment(name, media_type, data, log_time)

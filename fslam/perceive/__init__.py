@@ -41,6 +41,7 @@ from fslam.perceive.knowledge import (
     atlas_json,
     canonical_label,
     find_object,
+    label_role,
     synonyms,
 )
 from fslam.perceive.labels import match_key, normalize_label, strip_room_prefix
@@ -98,7 +99,7 @@ from fslam.perceive.schema import (
     SceneVote,
     UnitEntry,
 )
-from fslam.perceive.sim_llm import SimulatedLlm, classify_tags
+from fslam.perceive.sim_llm import SimLlmConfig, SimulatedLlm, classify_tags
 
 __all__ = [
     "ATLAS_TEMPLATE",
@@ -143,6 +144,7 @@ __all__ = [
     "SceneKnowledge",
     "SceneState",
     "SceneVote",
+    "SimLlmConfig",
     "SimulatedLlm",
     "SimulatedLlmServer",
     "Transport",
@@ -160,6 +162,7 @@ __all__ = [
     "find_object",
     "is_banned",
     "is_controller",
+    "label_role",
     "live_caller",
     "match_key",
     "merge_frame_result",

@@ -2,9 +2,12 @@
 
 Labels and relation texts follow the OpenFunGraph / FunGraph3D vocabulary (objects O, functional carriers
 C such as drawers and doors, interaction units U such as handles, knobs and buttons; remote relations
-from a controller to its target). The table is plain data: the simulated LLM answers from it, the
-simulated perception draws its label noise from :data:`SYNONYMS`, and :func:`atlas_json` gives the
-atlas a well-behaved LLM would return for a scene.
+from a controller to its target). Light switches, electric outlets and remote controls are interaction
+units, as OpenFunGraph's evaluator counts them (evaluation reference §1.7) and as the synthetic ground
+truth has them; they have no local parent, so the table lists them as *standalone units* (an entry of
+role U without carriers or units) whose only relations are remote. The table is plain data: the
+simulated LLM answers from it, the simulated perception draws its label noise from :data:`SYNONYMS`, and
+:func:`atlas_json` gives the atlas a well-behaved LLM would return for a scene.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
+from fslam.msgs.base import Role
 from fslam.perceive.errors import PerceiveError
 from fslam.perceive.labels import normalize_label
 from fslam.perceive.schema import (
@@ -37,6 +41,7 @@ __all__ = [
     "atlas_json",
     "canonical_label",
     "find_object",
+    "label_role",
     "synonyms",
 ]
 
@@ -61,14 +66,32 @@ class CarrierSpec:
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    """An operable object with its carriers and direct units."""
+    """An operable object with its carriers and direct units, or a standalone unit.
+
+    Attributes:
+        label: Canonical label.
+        carriers: Functional carriers.
+        direct_units: Units directly on the object.
+        role: ``O`` for an object; ``U`` for a standalone unit (light switch, electric outlet, remote
+            control): an interaction element without carriers or units whose relations are remote.
+    """
 
     label: str
     carriers: tuple[CarrierSpec, ...] = ()
     direct_units: tuple[UnitSpec, ...] = ()
+    role: Role = Role.O
+
+    def __post_init__(self) -> None:
+        if self.role is Role.C or (self.role is Role.U and (self.carriers or self.direct_units)):
+            raise PerceiveError(
+                f"knowledge table: {self.label!r} must be an object (O) or a standalone unit (U) "
+                "without carriers or units"
+            )
 
     def entry(self, name: str | None = None) -> ObjectEntry:
         """The object as a schema entry (optionally under another name, e.g. the tag that named it)."""
+        if self.role is Role.U:
+            return ObjectEntry(name=name or self.label, role=Role.U)
         return ObjectEntry(
             name=name or self.label,
             carriers=tuple(
@@ -98,7 +121,7 @@ class SceneKnowledge:
 
     Attributes:
         scene_type: kitchen, bathroom, livingroom or bedroom.
-        objects: Operable objects (remote endpoints included, as objects without carriers).
+        objects: Operable objects and standalone units (remote controllers: role U, no carriers).
         remote: Remote relations between those objects.
         cues: Tags that point to this scene type, with a weight (for the simulated classifier).
     """
@@ -111,6 +134,21 @@ class SceneKnowledge:
     def object(self, label: str) -> ObjectSpec | None:
         """The object spec of a canonical label, if the scene has it."""
         return next((o for o in self.objects if o.label == label), None)
+
+    def role(self, label: str) -> Role | None:
+        """The role of a canonical label in this scene: its lowest role (U < C < O), None if absent."""
+        found: set[Role] = set()
+        for o in self.objects:
+            if o.label == label:
+                found.add(o.role)
+            for c in o.carriers:
+                if c.label == label:
+                    found.add(Role.C)
+                if any(u.label == label for u in c.units):
+                    found.add(Role.U)
+            if any(u.label == label for u in o.direct_units):
+                found.add(Role.U)
+        return next((r for r in (Role.U, Role.C, Role.O) if r in found), None)
 
 
 # Relation texts, worded like the FunGraph3D annotations.
@@ -148,12 +186,12 @@ def _storage(
 
 
 _CABINET = ObjectSpec("cabinet", _storage("cabinet"))
-_LIGHT_SWITCH = ObjectSpec("light switch")
+_LIGHT_SWITCH = ObjectSpec("light switch", role=Role.U)
 _CEILING_LIGHT = ObjectSpec("ceiling light")
-_OUTLET = ObjectSpec("electric outlet")
+_OUTLET = ObjectSpec("electric outlet", role=Role.U)
 _SINK = ObjectSpec("sink", direct_units=(_d("faucet", _FLOW),))
 _TV = ObjectSpec("tv", direct_units=(_d("button", _PRESS_ON),))
-_REMOTE = ObjectSpec("remote control")
+_REMOTE = ObjectSpec("remote control", role=Role.U)
 _LAMP = ObjectSpec("lamp", direct_units=(_d("button", _PRESS_ON),))
 _RADIATOR = ObjectSpec("radiator", direct_units=(_d("knob", "rotate to adjust temperature"),))
 _WINDOW = ObjectSpec("window", direct_units=(_d("handle", "rotate to open or close"),))
@@ -211,10 +249,12 @@ _KITCHEN = SceneKnowledge(
         ObjectSpec("jar", direct_units=(_d("lid", "twist to open or close"),)),
         _LIGHT_SWITCH,
         _CEILING_LIGHT,
+        _LAMP,
         _OUTLET,
     ),
     remote=(
         RemoteSpec("light switch", "ceiling light", _TOGGLE),
+        RemoteSpec("light switch", "lamp", _TOGGLE),
         RemoteSpec("electric outlet", "kettle", _PLUG),
         RemoteSpec("electric outlet", "microwave", _PLUG),
     ),
@@ -250,10 +290,12 @@ _BATHROOM = SceneKnowledge(
         ObjectSpec("hair dryer", direct_units=(_d("button", _PRESS_ON),)),
         _LIGHT_SWITCH,
         _CEILING_LIGHT,
+        _LAMP,
         _OUTLET,
     ),
     remote=(
         RemoteSpec("light switch", "ceiling light", _TOGGLE),
+        RemoteSpec("light switch", "lamp", _TOGGLE),
         RemoteSpec("electric outlet", "hair dryer", _PLUG),
     ),
     cues=(
@@ -415,7 +457,7 @@ def canonical_label(tag: str) -> str:
 
 
 def find_object(tag: str, scene_type: str = "unknown") -> ObjectSpec | None:
-    """The object spec a tag names, looked up in ``scene_type`` first, then in every scene."""
+    """The object (or standalone-unit) spec a tag names, looked up in ``scene_type`` first, then everywhere."""
     label = canonical_label(tag)
     order = [scene_type] if scene_type in KNOWLEDGE else []
     order += [s for s in KNOWLEDGE if s not in order]
@@ -423,6 +465,18 @@ def find_object(tag: str, scene_type: str = "unknown") -> ObjectSpec | None:
         spec = KNOWLEDGE[s].object(label)
         if spec is not None:
             return spec
+    return None
+
+
+def label_role(tag: str, scene_type: str = "unknown") -> Role | None:
+    """The role the table gives a tag's canonical label, in ``scene_type`` first, then in any scene."""
+    label = canonical_label(tag)
+    order = [scene_type] if scene_type in KNOWLEDGE else []
+    order += [s for s in KNOWLEDGE if s not in order]
+    for s in order:
+        role = KNOWLEDGE[s].role(label)
+        if role is not None:
+            return role
     return None
 
 

@@ -108,7 +108,7 @@ $input_block
 )
 
 ATLAS_TEMPLATE = PromptTemplate(
-    "global_atlas_v1",
+    "global_atlas_v2",
     LlmCallKind.ATLAS,
     """\
 You help a robot that must operate things in a $scene. Write a compact prior of what is typically
@@ -122,6 +122,8 @@ Give every link a short relation text saying what the interaction does ("pull to
 Also list remote relations: a controller that operates a different object from a distance
 (a light switch turns on a ceiling light, an electric outlet powers an appliance, a remote control
 operates a tv). from_object is always the controller, to_object the operated target.
+A controller that is not part of any object (a light switch, an electric outlet, a remote control) is
+itself an interactive unit: list it as an entry with "roles": ["U"] and no carriers or units.
 Do not list room structure (wall, floor, ceiling, doorway) or generic categories (furniture,
 appliance, device). Use short lower-case English names.
 
@@ -132,6 +134,8 @@ Answer with JSON of this shape and nothing else:
                                        "interactive_units": [{"unit": "handle",
                                                               "cu_relation": "pull to open or close",
                                                               "ou_relation": "pull to open the drawer"}]}],
+              "direct_interactive_units": []},
+             {"object": "light switch", "roles": ["U"], "functional_carriers": [],
               "direct_interactive_units": []}],
  "remote_relation_candidates": [{"from_object": "light switch", "to_object": "ceiling light",
                                  "relation": "toggle to turn on or off"}]}
@@ -141,7 +145,7 @@ $input_block
 )
 
 INCREMENTAL_TEMPLATE = PromptTemplate(
-    "incremental_ocu_v1",
+    "incremental_ocu_v2",
     LlmCallKind.INCREMENTAL,
     """\
 You help a robot build a functional map of a room (scene type in the input block; unknown means it is
@@ -156,12 +160,16 @@ not decided yet). An image tagger produced the tags in the input block; they are
    relation text ("pull to open or close", "rotate to control the water flow").
 3. Propose at most $max_remote remote relations, conservatively: from_object must be a controller (a
    switch, panel, outlet, socket, faucet, tap, valve or remote control), to_object the object it operates.
-   At least one end must come from TAGS, the other from TAGS or REMOTE_ENDPOINTS.
+   At least one end must come from TAGS, the other from TAGS or REMOTE_ENDPOINTS. A controller from TAGS
+   that is not part of any object (a light switch, an outlet, a remote control) is itself an interactive
+   unit: list it with "roles": ["U"] and no carriers or units.
 Return empty lists when nothing qualifies.
 
 Answer with JSON of this shape and nothing else:
 {"objects": [{"object": "kettle", "roles": ["O"], "functional_carriers": [],
-              "direct_interactive_units": [{"unit": "handle", "ou_relation": "lift to pour water"}]}],
+              "direct_interactive_units": [{"unit": "handle", "ou_relation": "lift to pour water"}]},
+             {"object": "electric outlet", "roles": ["U"], "functional_carriers": [],
+              "direct_interactive_units": []}],
  "remote_relation_candidates": [{"from_object": "electric outlet", "to_object": "kettle",
                                  "relation": "plug in to power"}]}
 

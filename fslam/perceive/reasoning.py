@@ -16,9 +16,10 @@ Per frame, for the normalised tags of the frame:
    room-prefix-stripped matching) go to the ``incremental`` prompt with the atlas's remote endpoints and
    the scene type. Before the lock, with ``pre_atlas_mode = "all"``, all tags go, with scene ``unknown``.
 4. **Merge** into a :class:`FrameResult`: every atlas object plus the incremental objects, merged per
-   name; a label in several roles is kept only in its lowest role (U < C < O); remote candidates are
+   name; a label in several roles is kept only in its lowest role (U < C < O); standalone units
+   (entries of role U: light switches, outlets, remote controls) stay entries; remote candidates are
    the union of incremental and atlas edges, deduplicated by direction, kept only if both endpoints are
-   objects of ``present``.
+   entries of ``present`` (objects or standalone units).
 
 Calls go through a :data:`~fslam.perceive.llm_client.LlmCall` (a cassette in the stage), and every call
 made is returned as a :class:`~fslam.msgs.LlmExchange`.
@@ -88,8 +89,9 @@ class FrameResult:
     Attributes:
         scene_type: Locked scene type (``unknown`` before the lock).
         scene_locked: A scene is locked.
-        present: Atlas objects and incremental objects, merged per name, each label in one role only.
-        remote: Remote candidates whose two endpoints are objects of ``present``.
+        present: Atlas objects and incremental objects, merged per name, each label in one role only;
+            standalone units (role U, no carriers) are entries too.
+        remote: Remote candidates whose two endpoints are entries of ``present``.
         known_tags: Atlas object names.
         unknown_tags: Observed tags that the atlas's objects and carriers do not cover.
         observed_tags: The frame's normalised tags, in tagger order.
@@ -154,6 +156,8 @@ def _merge_units(a: tuple[UnitEntry, ...], b: tuple[UnitEntry, ...]) -> tuple[Un
 
 
 def _merge_object(a: ObjectEntry, b: ObjectEntry) -> ObjectEntry:
+    if a.standalone_unit or b.standalone_unit:  # the lowest role wins: a unit carries nothing
+        return ObjectEntry(a.name, role=Role.U)
     carriers = list(a.carriers)
     index = {c.name: i for i, c in enumerate(carriers)}
     for c in b.carriers:
@@ -171,10 +175,17 @@ def _merge_object(a: ObjectEntry, b: ObjectEntry) -> ObjectEntry:
 
 
 def _resolve_roles(objects: Sequence[ObjectEntry]) -> tuple[tuple[ObjectEntry, ...], dict[str, Role]]:
-    """Keep each label in its lowest role (U < C < O)."""
-    units = {u.name for o in objects for c in o.carriers for u in c.units} | {
-        u.name for o in objects for u in o.direct_units
-    }
+    """Keep each label in its lowest role (U < C < O).
+
+    Standalone units (entries of role U) stay entries of ``present``, so that they can be remote
+    endpoints; an object entry whose label is a unit or a carrier elsewhere is dropped.
+    """
+    standalone = {o.name for o in objects if o.standalone_unit}
+    units = (
+        {u.name for o in objects for c in o.carriers for u in c.units}
+        | {u.name for o in objects for u in o.direct_units}
+        | standalone
+    )
     carriers = {c.name for o in objects for c in o.carriers} - units
     demoted_direct: dict[str, list[DirectUnitEntry]] = defaultdict(list)
     for o in objects:
@@ -182,6 +193,9 @@ def _resolve_roles(objects: Sequence[ObjectEntry]) -> tuple[tuple[ObjectEntry, .
             demoted_direct[o.name].extend(o.direct_units)
     out: list[ObjectEntry] = []
     for o in objects:
+        if o.standalone_unit:
+            out.append(o)
+            continue
         if o.name in units or o.name in carriers:
             continue
         new_carriers: list[CarrierEntry] = []
@@ -194,7 +208,7 @@ def _resolve_roles(objects: Sequence[ObjectEntry]) -> tuple[tuple[ObjectEntry, .
             extra = tuple(UnitEntry(d.name, d.ou_relation, "") for d in demoted_direct.get(c.name, ()))
             new_carriers.append(CarrierEntry(c.name, c.oc_relation, _merge_units(c.units, extra)))
         out.append(ObjectEntry(o.name, tuple(new_carriers), tuple(direct)))
-    roles: dict[str, Role] = {o.name: Role.O for o in out}
+    roles: dict[str, Role] = {o.name: o.role for o in out}
     for o in out:
         for c in o.carriers:
             roles[c.name] = Role.C

@@ -14,7 +14,8 @@ on any detections, real or simulated:
 * the post-merge filters (:func:`suppress_coverage`, :func:`drop_tiny_border`, :func:`rule_r1` …
   :func:`rule_r4`, :func:`drop_policy_labels`), the semantic pipeline's border filter
   (:func:`filter_border_no_link`) and the remote 2D evidence (:func:`remote_evidence`), run in order by
-  :func:`postfilter`.
+  :func:`postfilter`, which shares one ``contain_cache`` (box containments keyed by child and parent
+  detection index) between the rules so that each pair is measured once.
 
 Boxes use the reference's inclusive pixel convention: a box ``(x0, y0, x1, y1)`` covers the pixels
 ``x0..x1`` × ``y0..y1`` and its area is ``(x1 - x0 + 1) · (y1 - y0 + 1)``. A mask's box is the
@@ -25,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import cv2
@@ -138,6 +139,11 @@ class Rules2DConfig:
         0.25, "r3: a low-score unit under this ratio of the siblings' median area is dropped."
     )
     keep_parent_without_u: bool = setting(False, "Disable r2 (keep O/C parents without any pass_thr unit).")
+    keep_remote_units: bool = setting(
+        True,
+        "r1 keeps a unit without any allowed parent label that is a remote-relation endpoint (a "
+        "standalone light switch, outlet or remote control), as r2 keeps remote-endpoint objects.",
+    )
     border_no_link_px: float = setting(2.0, "Border filter: margin at which a detection touches the border.")
     keep_border_no_link: bool = setting(False, "Keep border-touching detections that have no selected link.")
 
@@ -182,6 +188,17 @@ class Rules2DConfig:
 
 def _norm(label: str) -> str:
     return " ".join(label.strip().lower().split())
+
+
+def _standalone_unit(entry: Mapping[str, Any]) -> bool:
+    """A ``present`` entry of role U without carriers or units (light switch, outlet, remote control)."""
+    roles = entry.get("roles")
+    says_u = isinstance(roles, list) and any(isinstance(r, str) and r.strip().upper() == "U" for r in roles)
+    return (
+        says_u
+        and not (entry.get("functional_carriers") or ())
+        and not (entry.get("direct_interactive_units") or ())
+    )
 
 
 @dataclass(frozen=True)
@@ -254,6 +271,18 @@ class PromptSet:
             return self.c_to_allowed_parents.get(label, frozenset())
         return frozenset()
 
+    def stage(self, label: str) -> int:
+        """The prompting stage of a label: 1 for objects, carriers and parentless units, 2 for units.
+
+        A unit with no allowed parent (a standalone unit such as a light switch, an outlet or a remote
+        control) has no stage-1 detection that could trigger it, so it is prompted in stage 1 with the
+        objects, as the reference prompts these controllers, which its LLM lists as objects.
+        """
+        role = self.role(label)
+        if role is Role.U and self.u_to_allowed_parents.get(label):
+            return 2
+        return 1
+
     def triggers(self, unit_label: str) -> frozenset[str]:
         """Stage-1 labels whose surviving detection makes stage 2 prompt this unit label."""
         found = self.unit_triggers.get(unit_label)
@@ -280,7 +309,9 @@ class PromptSet:
 
         Each object entry has ``object``, ``functional_carriers`` (``carrier``, ``oc_relation``,
         ``interactive_units``: ``unit``, ``cu_relation``, ``ou_relation``) and ``direct_interactive_units``
-        (``unit``, ``ou_relation``). A label listed in several roles takes the lowest (U < C < O). A unit's
+        (``unit``, ``ou_relation``). An entry whose ``roles`` holds ``"U"`` and that lists no carriers
+        and no units is a standalone unit (light switch, outlet, remote control): a U label with no
+        allowed parent of its own. A label listed in several roles takes the lowest (U < C < O). A unit's
         allowed parents are its carriers, the carriers' non-hint-only objects and, for direct units, the
         object; a carrier's are its objects. Suppressed objects are not prompted. Remote candidates
         (``from_object``, ``to_object``, ``relation``) are kept only when both ends are present.
@@ -308,6 +339,9 @@ class PromptSet:
         for entry in objects:
             obj = _norm(str(entry.get("object", "")))
             if not obj:
+                continue
+            if _standalone_unit(entry):
+                note(obj, 0)
                 continue
             note(obj, 2)
             for car in entry.get("functional_carriers", ()) or ():
@@ -368,26 +402,31 @@ class PromptSet:
 
         Objects with local relations become object entries (merged per label, as the reference merges
         per object name) with their carriers and units; remote-relation controllers without a local
-        parent (light switches, outlets, remotes) become objects of their own, like the LLM's ``present``
-        list; remote relations become candidates. Non-functional objects (countertop, chair, clutter) are
-        not prompted.
+        parent (light switches, outlets, remotes: interaction units in the ground truth) become
+        standalone-unit entries (role U), as the knowledge table lists them; remote relations become
+        candidates. Non-functional objects (countertop, chair, clutter) are not prompted.
         """
         from fslam.sources.synthetic.vocab import RelationKind
 
         by_id = {n.node_id: n for n in scene.nodes}
         entries: dict[str, dict[str, Any]] = {}
 
-        def entry(label: str) -> dict[str, Any]:
+        def entry(label: str, role: Role = Role.O) -> dict[str, Any]:
             return entries.setdefault(
                 label,
-                {"object": label, "functional_carriers": [], "direct_interactive_units": []},
+                {
+                    "object": label,
+                    "roles": [role.value],
+                    "functional_carriers": [],
+                    "direct_interactive_units": [],
+                },
             )
 
         remote: list[dict[str, str]] = []
         for rel in scene.relations:
             el, obj = by_id[rel.element_id], by_id[rel.object_id]
             if rel.kind is RelationKind.REMOTE:
-                entry(el.label)
+                entry(el.label, Role.U if el.role is Role.U else Role.O)
                 entry(obj.label)
                 remote.append({"from_object": el.label, "to_object": obj.label, "relation": rel.description})
                 continue
@@ -584,19 +623,44 @@ def candidate_edges(
     An edge exists only if the parent's label is in the child's allowed set (δ) and the roles form an
     O-C, C-U or O-U pair. Edges below ``u_parent_contain_thr`` are kept with ``pass_thr`` false.
     """
-    cfg = cfg or Rules2DConfig()
+    return _candidate_edges(dets, range(len(dets)), prompts, cfg or Rules2DConfig())
+
+
+def _candidate_edges(
+    dets: Sequence[Det2D],
+    idx: Sequence[int],
+    prompts: PromptSet,
+    cfg: Rules2DConfig,
+    contain_cache: dict[tuple[int, int], float] | None = None,
+) -> list[Edge2D]:
+    """:func:`candidate_edges` of the subset ``idx`` (in that order), with indices into ``dets``.
+
+    ``contain_cache`` keeps box containments between calls on subsets of the same ``dets``.
+    """
+    by_label: dict[str, list[int]] = {}
+    for pos, i in enumerate(idx):
+        by_label.setdefault(dets[i].label, []).append(pos)
+    cache = {} if contain_cache is None else contain_cache
+    pad = cfg.contain_pad_px
     out: list[Edge2D] = []
-    for ci, c in enumerate(dets):
+    for cpos, ci in enumerate(idx):
+        c = dets[ci]
         allowed = prompts.allowed_parents(c.label, c.role)
         if not allowed:
             continue
-        for pi, p in enumerate(dets):
-            if pi == ci or p.label not in allowed:
+        parents = sorted(pos for label in allowed for pos in by_label.get(label, ()))
+        for ppos in parents:
+            if ppos == cpos:
                 continue
+            pi = idx[ppos]
+            p = dets[pi]
             kind = _edge_type(c.role, p.role)
             if kind is None:
                 continue
-            contain = box_contain(c.box_xyxy, p.box_xyxy, cfg.contain_pad_px)
+            contain = cache.get((ci, pi))
+            if contain is None:
+                contain = box_contain(c.box_xyxy, p.box_xyxy, pad)
+                cache[(ci, pi)] = contain
             out.append(Edge2D(ci, pi, kind, contain, contain >= cfg.u_parent_contain_thr))
     return out
 
@@ -650,7 +714,18 @@ def decide_one(
 
 
 def _replace(e: Edge2D, **changes: Any) -> Edge2D:
-    return replace(e, **changes)
+    fields = {
+        "child": e.child,
+        "parent": e.parent,
+        "edge_type": e.edge_type,
+        "contain": e.contain,
+        "pass_thr": e.pass_thr,
+        "mask_contain": e.mask_contain,
+        "status": e.status,
+        "selected": e.selected,
+    }
+    fields.update(changes)
+    return Edge2D(**fields)
 
 
 def apply_capacity(
@@ -720,13 +795,24 @@ def extract_relations(
     dets: Sequence[Det2D], prompts: PromptSet, cfg: Rules2DConfig | None = None
 ) -> list[Edge2D]:
     """Candidate edges, decided per child and edge type, then the capacity rules and step C."""
-    cfg = cfg or Rules2DConfig()
-    edges = candidate_edges(dets, prompts, cfg)
+    return _relations(dets, range(len(dets)), prompts, cfg or Rules2DConfig())
+
+
+def _relations(
+    dets: Sequence[Det2D],
+    idx: Sequence[int],
+    prompts: PromptSet,
+    cfg: Rules2DConfig,
+    contain_cache: dict[tuple[int, int], float] | None = None,
+) -> list[Edge2D]:
+    """:func:`extract_relations` of the subset ``idx``, with indices into ``dets``."""
+    edges = _candidate_edges(dets, idx, prompts, cfg, contain_cache)
+    pos = {i: p for p, i in enumerate(idx)}
     groups: dict[tuple[int, EdgeType], list[Edge2D]] = {}
     for e in edges:
         groups.setdefault((e.child, e.edge_type), []).append(e)
     decided: list[Edge2D] = []
-    for key in sorted(groups, key=lambda k: (k[0], k[1].value)):
+    for key in sorted(groups, key=lambda k: (pos[k[0]], k[1].value)):
         decided.extend(decide_one(dets, groups[key], cfg))
     decided = apply_capacity(dets, decided, cfg)
     return apply_step_c(dets, decided, cfg)
@@ -840,24 +926,24 @@ def drop_tiny_border(
     return keep, drops
 
 
-def _sub_edges(
-    dets: Sequence[Det2D], idx: Sequence[int], prompts: PromptSet, cfg: Rules2DConfig
-) -> list[Edge2D]:
-    """Relations of the subset ``idx``, with indices mapped back to the full list."""
-    sub = [dets[i] for i in idx]
-    return [
-        _replace(e, child=idx[e.child], parent=idx[e.parent]) for e in extract_relations(sub, prompts, cfg)
-    ]
-
-
 def rule_r1(
-    dets: Sequence[Det2D], idx: Sequence[int], prompts: PromptSet, cfg: Rules2DConfig | None = None
+    dets: Sequence[Det2D],
+    idx: Sequence[int],
+    prompts: PromptSet,
+    cfg: Rules2DConfig | None = None,
+    *,
+    contain_cache: dict[tuple[int, int], float] | None = None,
 ) -> tuple[list[int], list[Drop]]:
-    """r1: drop any unit with no allowed parent label, no detected allowed parent, or no pass_thr edge."""
+    """r1: drop any unit with no allowed parent label, no detected allowed parent, or no pass_thr edge.
+
+    With ``keep_remote_units`` a unit that has no allowed parent label but is a remote-relation
+    endpoint (a standalone light switch, outlet or remote control) is kept.
+    """
     cfg = cfg or Rules2DConfig()
-    edges = candidate_edges([dets[i] for i in idx], prompts, cfg)
-    passing = {idx[e.child] for e in edges if e.pass_thr}
-    with_parent = {idx[e.child] for e in edges}
+    edges = _candidate_edges(dets, idx, prompts, cfg, contain_cache)
+    passing = {e.child for e in edges if e.pass_thr}
+    with_parent = {e.child for e in edges}
+    endpoints = prompts.remote_endpoints() if cfg.keep_remote_units else frozenset()
     keep, drops = [], []
     for i in idx:
         d = dets[i]
@@ -865,6 +951,9 @@ def rule_r1(
             keep.append(i)
             continue
         if not prompts.allowed_parents(d.label, d.role):
+            if d.label in endpoints:
+                keep.append(i)
+                continue
             reason = "no allowed parent label"
         elif i not in with_parent:
             reason = "no allowed parent detected"
@@ -875,16 +964,18 @@ def rule_r1(
 
 
 def rule_r2(
-    dets: Sequence[Det2D], idx: Sequence[int], prompts: PromptSet, cfg: Rules2DConfig | None = None
+    dets: Sequence[Det2D],
+    idx: Sequence[int],
+    prompts: PromptSet,
+    cfg: Rules2DConfig | None = None,
+    *,
+    contain_cache: dict[tuple[int, int], float] | None = None,
 ) -> tuple[list[int], list[Drop]]:
     """r2: drop any O or C without a pass_thr unit child (remote endpoints and their carriers are kept)."""
     cfg = cfg or Rules2DConfig()
     if cfg.keep_parent_without_u:
         return list(idx), []
-    edges = [
-        _replace(e, child=idx[e.child], parent=idx[e.parent])
-        for e in candidate_edges([dets[i] for i in idx], prompts, cfg)
-    ]
+    edges = _candidate_edges(dets, idx, prompts, cfg, contain_cache)
     with_u = {e.parent for e in edges if e.pass_thr and dets[e.child].role is Role.U}
     endpoints = prompts.remote_endpoints()
     protected = {i for i in idx if dets[i].role is Role.O and dets[i].label in endpoints}
@@ -902,7 +993,12 @@ def rule_r2(
 
 
 def rule_r3(
-    dets: Sequence[Det2D], idx: Sequence[int], prompts: PromptSet, cfg: Rules2DConfig | None = None
+    dets: Sequence[Det2D],
+    idx: Sequence[int],
+    prompts: PromptSet,
+    cfg: Rules2DConfig | None = None,
+    *,
+    contain_cache: dict[tuple[int, int], float] | None = None,
 ) -> tuple[list[int], list[Drop]]:
     """r3: drop a low-score unit much smaller than the median of its high-score siblings.
 
@@ -911,10 +1007,7 @@ def rule_r3(
     (under any of its parents).
     """
     cfg = cfg or Rules2DConfig()
-    edges = [
-        _replace(e, child=idx[e.child], parent=idx[e.parent])
-        for e in candidate_edges([dets[i] for i in idx], prompts, cfg)
-    ]
+    edges = _candidate_edges(dets, idx, prompts, cfg, contain_cache)
     children: dict[int, list[int]] = {}
     for e in edges:
         if e.pass_thr and dets[e.child].role is Role.U:
@@ -941,6 +1034,8 @@ def rule_r4(
     width: int,
     height: int,
     cfg: Rules2DConfig | None = None,
+    *,
+    contain_cache: dict[tuple[int, int], float] | None = None,
 ) -> tuple[list[int], list[Drop]]:
     """r4: a unit near the border that is its parent's only unit child goes, with the parent and its objects.
 
@@ -948,10 +1043,7 @@ def rule_r4(
     parent's O-C parents (pass_thr) are dropped with it.
     """
     cfg = cfg or Rules2DConfig()
-    edges = [
-        _replace(e, child=idx[e.child], parent=idx[e.parent])
-        for e in candidate_edges([dets[i] for i in idx], prompts, cfg)
-    ]
+    edges = _candidate_edges(dets, idx, prompts, cfg, contain_cache)
     children: dict[int, set[int]] = {}
     oc_parents: dict[int, set[int]] = {}
     for e in edges:
@@ -1102,14 +1194,15 @@ def postfilter(
     if not cfg.coverage_last:
         run(suppress_coverage(dets, cur, cfg))
     run(drop_tiny_border(dets, cur, width, height, cfg))
-    run(rule_r1(dets, cur, prompts, cfg))
-    run(rule_r2(dets, cur, prompts, cfg))
-    run(rule_r3(dets, cur, prompts, cfg))
-    run(rule_r4(dets, cur, prompts, width, height, cfg))
+    cache: dict[tuple[int, int], float] = {}  # box containments, shared by the rules below
+    run(rule_r1(dets, cur, prompts, cfg, contain_cache=cache))
+    run(rule_r2(dets, cur, prompts, cfg, contain_cache=cache))
+    run(rule_r3(dets, cur, prompts, cfg, contain_cache=cache))
+    run(rule_r4(dets, cur, prompts, width, height, cfg, contain_cache=cache))
     if cfg.coverage_last:
         run(suppress_coverage(dets, cur, cfg))
     run(drop_policy_labels(dets, cur, prompts))
-    edges = _sub_edges(dets, cur, prompts, cfg)
+    edges = _relations(dets, cur, prompts, cfg, cache)
     run(filter_border_no_link(dets, cur, edges, width, height, cfg))
     alive = set(cur)
     edges = [e for e in edges if e.child in alive and e.parent in alive]

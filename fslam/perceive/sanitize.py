@@ -8,6 +8,8 @@ Rules, each governed by a field of :class:`~fslam.perceive.config.SanitizeConfig
   level (object, carrier, unit, remote endpoint);
 * incremental replies keep only objects named by an input tag (matched space-insensitively; the tag's
   spelling is kept);
+* an entry whose ``roles`` holds ``"U"`` and that lists no carriers and no units is a standalone unit
+  (a light switch, an outlet, a remote control); any other entry is an object;
 * sizes are capped (objects, carriers per object, units per carrier, direct units, remote pairs);
 * a remote edge is kept only when its source looks like a controller (a switch, panel, outlet, socket,
   faucet, tap, valve or remote control, matched as whole words), its target is not structural or
@@ -26,6 +28,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from fslam.msgs.base import Role
 from fslam.perceive.config import SCENE_TYPES, UNKNOWN_SCENE, SanitizeConfig
 from fslam.perceive.errors import MalformedReplyError
 from fslam.perceive.labels import contains_phrase, match_key, normalize_label, strip_room_prefix
@@ -180,13 +183,10 @@ class _Cleaner:
             if name in seen:
                 continue
             seen.add(name)
-            out.append(
-                ObjectEntry(
-                    name,
-                    self.carriers(item.get("functional_carriers"), name, caps),
-                    self.direct_units(item.get("direct_interactive_units"), name, caps),
-                )
-            )
+            carriers = self.carriers(item.get("functional_carriers"), name, caps)
+            direct = self.direct_units(item.get("direct_interactive_units"), name, caps)
+            unit = _says_unit(item.get("roles")) and not carriers and not direct
+            out.append(ObjectEntry(name, carriers, direct, Role.U if unit else Role.O))
         return tuple(out)
 
     def carriers(self, raw: Any, owner: str, caps: _Caps) -> tuple[CarrierEntry, ...]:
@@ -269,6 +269,11 @@ class _Cleaner:
             seen.add((src, dst))
             out.append(RemoteCandidate(src, dst, self.text(item.get("relation"))))
         return tuple(out)
+
+
+def _says_unit(roles: Any) -> bool:
+    """The entry's ``roles`` list names the interaction-unit role."""
+    return any(isinstance(r, str) and r.strip().upper() == Role.U.value for r in _as_list(roles))
 
 
 def _as_list(value: Any) -> list[Any]:

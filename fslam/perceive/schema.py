@@ -4,12 +4,19 @@ JSON keys follow the prompt schemas (pipeline.md §8): an object has ``object``,
 ``functional_carriers`` (``carrier``, ``oc_relation``, ``interactive_units`` with ``unit``,
 ``cu_relation``, ``ou_relation``) and ``direct_interactive_units`` (``unit``, ``ou_relation``); a remote
 candidate has ``from_object`` (the controller), ``to_object`` (the target) and ``relation``.
+
+An entry whose ``roles`` is ``["U"]`` is a *standalone unit*: an interaction element with no local
+parent whose only relations are remote (a light switch, an electric outlet, a remote control, which
+OpenFunGraph counts as interactive elements). It has no carriers and no units of its own.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any
+
+from fslam.msgs.base import Role
+from fslam.perceive.errors import PerceiveError
 
 __all__ = [
     "Atlas",
@@ -67,17 +74,39 @@ class CarrierEntry:
 
 @dataclass(frozen=True)
 class ObjectEntry:
-    """An operable object (O) with its carriers and direct units."""
+    """An operable object (O) with its carriers and direct units, or a standalone unit (U).
+
+    Attributes:
+        name: The label.
+        carriers: Functional carriers (always empty for a standalone unit).
+        direct_units: Units directly on the object (always empty for a standalone unit).
+        role: ``O`` for an object; ``U`` for a standalone unit, an interaction element whose relations
+            are all remote (light switch, electric outlet, remote control).
+    """
 
     name: str
     carriers: tuple[CarrierEntry, ...] = ()
     direct_units: tuple[DirectUnitEntry, ...] = ()
+    role: Role = Role.O
+
+    def __post_init__(self) -> None:
+        if self.role is Role.C:
+            raise PerceiveError(
+                f"object entry {self.name!r}: a top-level entry is an object (O) or a unit (U)"
+            )
+        if self.role is Role.U and (self.carriers or self.direct_units):
+            raise PerceiveError(f"standalone unit {self.name!r} cannot have carriers or units")
+
+    @property
+    def standalone_unit(self) -> bool:
+        """The entry is a standalone unit (role U, no local parent)."""
+        return self.role is Role.U
 
     def to_json(self) -> dict[str, Any]:
         """The schema form."""
         return {
             "object": self.name,
-            "roles": ["O"],
+            "roles": [self.role.value],
             "functional_carriers": [c.to_json() for c in self.carriers],
             "direct_interactive_units": [u.to_json() for u in self.direct_units],
         }

@@ -6,16 +6,27 @@ and answers in the chat-completions format. It honours ``max_tokens``: a reply l
 "length"``, so the client's budget growth is exercised for real. Scene classification is a small
 cue-counting model: each tag votes for the scene types whose cue list holds it, with the cue's weight;
 too little evidence, or two scene types with similar scores, give ``unknown``.
+
+With :attr:`SimLlmConfig.hierarchy_error_rate` above 0 it makes the hierarchy mistakes a real LLM
+makes: in every atlas or incremental reply, each unit entry (a unit on a carrier, a direct unit, a
+standalone unit) is, with that probability, listed under a wrong carrier or as a direct unit of a
+wrong object of the same reply. The draws come from a generator seeded by the config's ``seed`` and a
+hash of the prompt, so a reply is a function of its request and the run is deterministic.
 """
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
+from fslam.config import check_range, setting
 from fslam.msgs import LlmCallKind
 from fslam.perceive.config import SCENE_TYPES, UNKNOWN_SCENE
 from fslam.perceive.errors import PerceiveError
@@ -25,7 +36,120 @@ from fslam.perceive.llm_client import HttpReply
 from fslam.perceive.prompts import parse_input_block, parse_list
 from fslam.perceive.schema import ObjectEntry
 
-__all__ = ["SimulatedLlm", "classify_tags"]
+__all__ = ["SimLlmConfig", "SimulatedLlm", "classify_tags", "unit_placements"]
+
+
+@dataclass(frozen=True)
+class SimLlmConfig:
+    """Error knobs of the simulated LLM (the defaults answer exactly from the knowledge table)."""
+
+    hierarchy_error_rate: float = setting(
+        0.0,
+        "Probability per unit entry per atlas / incremental reply that the unit is listed under a wrong "
+        "carrier or object of the reply (0 = never).",
+    )
+    seed: int = setting(0, "Seed of the simulated LLM's errors; each reply draws from (seed, prompt hash).")
+
+    def __post_init__(self) -> None:
+        check_range("hierarchy_error_rate", self.hierarchy_error_rate, lo=0.0, hi=1.0)
+        check_range("seed", self.seed, lo=0, hi=2**63 - 1)
+
+    def model_suffix(self) -> str:
+        """A suffix for the model name that tells error settings apart in cassette keys (empty by default).
+
+        The simulated LLM reads only the prompt, so two error settings would otherwise share cassette
+        entries; a stage that names the model ``base + model_suffix()`` keeps them apart.
+        """
+        if self.hierarchy_error_rate == 0.0:
+            return ""
+        return f"+hier{self.hierarchy_error_rate:g}-seed{self.seed}"
+
+
+def unit_placements(objects: Sequence[Mapping[str, Any]]) -> list[tuple[str, str, str]]:
+    """Every unit entry of a reply's ``objects`` as ``(object, carrier, unit)``, in reply order.
+
+    ``carrier`` is empty for a direct unit; ``object`` and ``carrier`` are both empty for a
+    standalone unit (an entry whose ``roles`` is ``["U"]``).
+    """
+    out: list[tuple[str, str, str]] = []
+    for o in objects:
+        name = str(o.get("object", ""))
+        if _is_unit_entry(o):
+            out.append(("", "", name))
+            continue
+        for c in o.get("functional_carriers", ()) or ():
+            for u in c.get("interactive_units", ()) or ():
+                out.append((name, str(c.get("carrier", "")), str(u.get("unit", ""))))
+        for u in o.get("direct_interactive_units", ()) or ():
+            out.append((name, "", str(u.get("unit", ""))))
+    return out
+
+
+def _is_unit_entry(entry: Mapping[str, Any]) -> bool:
+    return list(entry.get("roles", ())) == ["U"]
+
+
+def _misplace_units(
+    objects: list[dict[str, Any]], rate: float, rng: np.random.Generator
+) -> list[dict[str, Any]]:
+    """Move each unit entry, with probability ``rate``, to a wrong carrier or object of the same reply.
+
+    The slots are every object's direct-unit list and every carrier's unit list. A moved unit goes to a
+    slot, drawn uniformly, that is not its own, does not already list its label and is not named like
+    it; it keeps its relation texts (now describing the wrong parent). A standalone unit that is moved
+    becomes a direct unit or a carrier unit and its own entry disappears. One draw per unit entry in
+    reply order (plus one for the target when it moves), so the result depends only on the generator.
+    """
+    out = copy.deepcopy(objects)
+    slots: list[tuple[int, int]] = []  # (object index, carrier index or -1 for the direct units)
+    for i, o in enumerate(out):
+        if _is_unit_entry(o):
+            continue
+        slots += [(i, j) for j in range(len(o.get("functional_carriers", ()) or ()))]
+        slots.append((i, -1))
+
+    def units_of(slot: tuple[int, int]) -> list[dict[str, Any]]:
+        o = out[slot[0]]
+        if slot[1] < 0:
+            return o.setdefault("direct_interactive_units", [])
+        return o["functional_carriers"][slot[1]].setdefault("interactive_units", [])
+
+    def names_of(slot: tuple[int, int]) -> set[str]:
+        o = out[slot[0]]
+        owner = {str(o.get("object", ""))}
+        if slot[1] >= 0:
+            owner.add(str(o["functional_carriers"][slot[1]].get("carrier", "")))
+        return owner | {str(u.get("unit", "")) for u in units_of(slot)}
+
+    entries: list[tuple[tuple[int, int] | None, dict[str, Any], int]] = []
+    for i, o in enumerate(out):
+        if _is_unit_entry(o):
+            entries.append((None, o, i))
+            continue
+        for j, c in enumerate(o.get("functional_carriers", ()) or ()):
+            entries += [((i, j), u, i) for u in c.get("interactive_units", ()) or ()]
+        entries += [((i, -1), u, i) for u in o.get("direct_interactive_units", ()) or ()]
+    dropped: set[int] = set()
+    for slot, unit, index in entries:
+        if rng.random() >= rate:
+            continue
+        name = str(unit.get("object", "")) if slot is None else str(unit.get("unit", ""))
+        targets = [t for t in slots if t != slot and name not in names_of(t)]
+        if not targets:
+            continue
+        target = targets[int(rng.integers(0, len(targets)))]
+        if slot is None:
+            dropped.add(index)
+            ou, cu = "", ""
+        else:
+            units_of(slot).remove(unit)
+            ou = str(unit.get("ou_relation", ""))
+            cu = str(unit.get("cu_relation", "")) or ou
+        if target[1] < 0:
+            units_of(target).append({"unit": name, "ou_relation": ou or cu})
+        else:
+            units_of(target).append({"unit": name, "cu_relation": cu, "ou_relation": ou})
+    return [o for i, o in enumerate(out) if i not in dropped]
 
 
 def classify_tags(
@@ -74,6 +198,7 @@ class SimulatedLlm:
             tags, a remote edge from a non-controller), for end-to-end sanitiser tests.
         min_scene_score: Least cue score for a scene answer (see :func:`classify_tags`).
         min_scene_margin: Least relative margin over the runner-up for a scene answer.
+        cfg: Error knobs (hierarchy errors); the default makes none.
     """
 
     def __init__(
@@ -85,7 +210,9 @@ class SimulatedLlm:
         hallucinate: bool = False,
         min_scene_score: float = 0.5,
         min_scene_margin: float = 0.34,
+        cfg: SimLlmConfig | None = None,
     ) -> None:
+        self.cfg = cfg or SimLlmConfig()
         self.min_scene_score = min_scene_score
         self.min_scene_margin = min_scene_margin
         self.knowledge = knowledge
@@ -111,12 +238,24 @@ class SimulatedLlm:
             )
             return {"scene_type": st, "confidence": conf, "evidence": evidence}
         if task == LlmCallKind.ATLAS.value:
-            return self._atlas(scene)
+            return self._with_errors(self._atlas(scene), prompt)
         if task == LlmCallKind.INCREMENTAL.value:
-            return self._incremental(
-                scene, parse_list(fields.get("TAGS", "")), parse_list(fields.get("REMOTE_ENDPOINTS", ""))
+            return self._with_errors(
+                self._incremental(
+                    scene, parse_list(fields.get("TAGS", "")), parse_list(fields.get("REMOTE_ENDPOINTS", ""))
+                ),
+                prompt,
             )
         raise PerceiveError(f"simulated LLM: unknown TASK {task!r} in the input block")
+
+    def _with_errors(self, reply: dict[str, Any], prompt: str) -> dict[str, Any]:
+        """The reply with hierarchy errors (unchanged when the rate is 0)."""
+        rate = self.cfg.hierarchy_error_rate
+        if rate <= 0.0:
+            return reply
+        digest = int.from_bytes(hashlib.sha256(prompt.encode()).digest()[:8], "big")
+        rng = np.random.default_rng([self.cfg.seed, digest])
+        return {**reply, "objects": _misplace_units(reply["objects"], rate, rng)}
 
     def _scenes(self, scene: str) -> list[SceneKnowledge]:
         return [self.knowledge[scene]] if scene in self.knowledge else list(self.knowledge.values())

@@ -14,7 +14,8 @@ would (pipeline.md §2.4):
    parent masks *bleeding* into an adjacent node of the same role (so a neighbouring drawer's box and
    mask also cover a handle: single-frame ambiguity), score noise, and an identity swap of units (a
    unit's detection carries the pixels of a nearby same-label unit of another parent);
-4. stage 1 prompts objects and carriers (role threshold, role-aware NMS), stage 2 the units of the
+4. stage 1 prompts objects, carriers and standalone units (units with no allowed parent: light
+   switches, outlets, remote controls; role threshold, role-aware NMS), stage 2 the units of the
    labels that survived; the merged detections then go through the reference's post-filters and
    relation rules (:func:`~fslam.perceive.relations2d.postfilter`).
 
@@ -376,6 +377,27 @@ class _FrameCtx:
             if node.parent_id is not None:
                 self.children.setdefault(node.parent_id, []).append(node.node_id)
         self._subtree: dict[int, tuple[int, ...]] = {}
+        self._region_area: dict[int, int] = {}
+        self._region_bbox: dict[int, tuple[int, int, int, int] | None] = {}
+        self._by_label: dict[str, list[int]] = {}
+        self._visible_by_label: dict[tuple[str, int], list[tuple[int, tuple[float, float]]]] = {}
+        for node in nodes:
+            self._by_label.setdefault(node.label, []).append(node.node_id)
+
+    def visible_with_label(self, label: str, min_px: int) -> list[tuple[int, tuple[float, float]]]:
+        """Nodes with this label and at least ``min_px`` visible pixels (with descendants), with centroids."""
+        key = (label, min_px)
+        found = self._visible_by_label.get(key)
+        if found is None:
+            found = []
+            for k in self._by_label.get(label, ()):
+                if self.region_area(k) < min_px:
+                    continue
+                c = self.centroid(k)
+                if c is not None:
+                    found.append((k, c))
+            self._visible_by_label[key] = found
+        return found
 
     def subtree(self, node_id: int) -> tuple[int, ...]:
         found = self._subtree.get(node_id)
@@ -398,18 +420,28 @@ class _FrameCtx:
         return out
 
     def region_area(self, node_id: int) -> int:
-        return int(sum(int(self.areas[k]) for k in self.subtree(node_id)))
+        found = self._region_area.get(node_id)
+        if found is None:
+            found = int(sum(int(self.areas[k]) for k in self.subtree(node_id)))
+            self._region_area[node_id] = found
+        return found
 
     def region_bbox(self, node_id: int) -> tuple[int, int, int, int] | None:
+        if node_id in self._region_bbox:
+            return self._region_bbox[node_id]
         boxes = [self.bbox[k] for k in self.subtree(node_id) if k in self.bbox]
-        if not boxes:
-            return None
-        return (
-            min(b[0] for b in boxes),
-            min(b[1] for b in boxes),
-            max(b[2] for b in boxes),
-            max(b[3] for b in boxes),
+        found = (
+            (
+                min(b[0] for b in boxes),
+                min(b[1] for b in boxes),
+                max(b[2] for b in boxes),
+                max(b[3] for b in boxes),
+            )
+            if boxes
+            else None
         )
+        self._region_bbox[node_id] = found
+        return found
 
     def lut(self, ids: Sequence[int]) -> np.ndarray:
         table = np.zeros(len(self.nodes) + 1, bool)
@@ -489,8 +521,8 @@ class SimSegmenter:
         scale = camera.width / cfg.noise_ref_width_px
         views, answers = self._views(ctx, camera, T_world_cam, prompts, rng)
 
-        # stage 1: objects and carriers
-        stage1_prompts = [(lab, role) for lab, role in prompts.prompts if role is not Role.U]
+        # stage 1: objects, carriers and parentless (standalone) units
+        stage1_prompts = [(lab, role) for lab, role in prompts.prompts if prompts.stage(lab) == 1]
         cands1 = self._run_stage(ctx, camera, prompts, stage1_prompts, answers, views, 1, scale, rng)
         dets1 = [c.det for c in cands1]
         keep_thr, _ = threshold_by_role(dets1, cfg.rules)
@@ -506,12 +538,12 @@ class SimSegmenter:
 
         # stage 2: units of the surviving labels
         stage2_prompts = [
-            (lab, role) for lab, role in prompts.prompts if role is Role.U and prompts.triggers(lab) & alive
+            (lab, role)
+            for lab, role in prompts.prompts
+            if prompts.stage(lab) == 2 and prompts.triggers(lab) & alive
         ]
-        run2 = {lab for lab, _ in stage2_prompts}
-        views = [
-            replace(v, prompt_run=False) if v.role is Role.U and v.prompt not in run2 else v for v in views
-        ]
+        run = {lab for lab, _ in (*stage1_prompts, *stage2_prompts)}
+        views = [replace(v, prompt_run=False) if v.prompt not in run else v for v in views]
         cands2 = self._run_stage(ctx, camera, prompts, stage2_prompts, answers, views, 2, scale, rng)
         dets2 = [c.det for c in cands2]
         keep2, _ = threshold_by_role(dets2, cfg.rules)
@@ -728,17 +760,9 @@ class SimSegmenter:
             return None
         limit = self.cfg.swap_max_dist_frac * math.hypot(ctx.w, ctx.h)
         best, best_d = None, limit
-        for other in ctx.nodes:
-            if (
-                other.node_id == node_id
-                or other.label != node.label
-                or other.role is not node.role
-                or other.parent_id == node.parent_id
-                or ctx.region_area(other.node_id) < self.cfg.min_visible_px
-            ):
-                continue
-            there = ctx.centroid(other.node_id)
-            if there is None:
+        for other_id, there in ctx.visible_with_label(node.label, self.cfg.min_visible_px):
+            other = ctx.nodes[other_id - 1]
+            if other_id == node_id or other.role is not node.role or other.parent_id == node.parent_id:
                 continue
             d = math.hypot(there[0] - here[0], there[1] - here[1])
             if d <= best_d:

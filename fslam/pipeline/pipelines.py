@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from fslam.pipeline.stage import PipelineSpec
+from fslam.pipeline.stages.lift import LIFT
 from fslam.pipeline.stages.loop import LOOP
+from fslam.pipeline.stages.map import MAP
 from fslam.pipeline.stages.optimize import OPTIMIZE
 from fslam.pipeline.stages.perceive import PERCEIVE
 from fslam.pipeline.stages.track import TRACK
@@ -24,6 +26,6 @@ SLAM = PipelineSpec(
 
 FUNCTIONAL_SLAM = PipelineSpec(
     name="functional-slam",
-    stages=(TRACK, PERCEIVE, LOOP, OPTIMIZE),
-    doc="Functional-SLAM: backbone, 2D functional front end (tags, LLM, segmentation), loops, pose graph.",
+    stages=(TRACK, PERCEIVE, LIFT, MAP, LOOP, OPTIMIZE),
+    doc="Functional-SLAM: backbone, functional front end, 3D lift, online functional graph, loops, pose graph.",
 )

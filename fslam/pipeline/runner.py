@@ -5,6 +5,13 @@ the outputs of the stages before S from the parent log and recomputes S and ever
 every frame from the first, so stateful stages see exactly what they saw live. The replay is written
 as an overlay (the recomputed topics plus a reference to the parent with its content hash) or, with
 ``standalone``, as a full copy.
+
+After the last frame both call the optional ``finish`` of every recomputed stage (the end-of-run
+pseudo-frame, see :class:`~fslam.pipeline.stage.Stage`). Its outputs are written with frame = the
+number of frames and the last frame's stamp, and without a ``/source/frame`` tick; the ``fslam.end``
+record names the pseudo-frame (``finish_frame``) once it completed. A replay hands the parent's
+tick-less bundle of that frame (the finish outputs of the stages it does not recompute) to the
+recomputed stages' ``finish`` as ``ctx.inputs``.
 """
 
 from __future__ import annotations
@@ -33,7 +40,8 @@ from fslam.log import (
     file_sha256,
     open_log,
 )
-from fslam.log.reader import Log
+from fslam.log.reader import FrameBundle, Log
+from fslam.log.runinfo import END_FINISH_FRAME
 from fslam.pipeline.cassette import Cassette, CassetteMode
 from fslam.pipeline.config import Recipe, default_config, resolve_config, run_config_type
 from fslam.pipeline.errors import PipelineError, StageError
@@ -130,55 +138,90 @@ class _Engine:
 
     def step(self, frame: int, stamp_ns: int, available: dict[str, Any]) -> None:
         """Run the recomputed stages on one frame; ``available`` holds the recorded inputs."""
+        delivered = self.pending.pop(frame, {})
+        for spec, stage, rng in zip(self.specs, self.stages, self.rngs, strict=True):
+            self._run(spec, stage.step, rng, frame, stamp_ns, available, delivered)
+
+    def finish(self, frame_count: int, stamp_ns: int, available: dict[str, Any]) -> None:
+        """The end-of-run step: ``finish`` of every recomputed stage that has one, in pipeline order.
+
+        Args:
+            frame_count: Frames processed; the pseudo-frame's index.
+            stamp_ns: Stamp of the last frame.
+            available: Finish outputs of the stages that are not recomputed (from the parent log).
+        """
+        delivered = self._pending_at_end(frame_count)
+        for spec, stage, rng in zip(self.specs, self.stages, self.rngs, strict=True):
+            fn = getattr(stage, "finish", None)
+            if fn is None:
+                continue
+            self._run(spec, fn, rng, frame_count, stamp_ns, available, delivered, end_of_run=True)
+
+    def _pending_at_end(self, frame_count: int) -> dict[str, Any]:
+        """Feedback that applies at or after the end, one per topic: the greatest apply frame wins.
+
+        Among messages with the same apply frame the last produced one is kept already (``pending``
+        holds one message per apply frame and topic, later ones replacing earlier ones).
+        """
+        out: dict[str, Any] = {}
+        for at in sorted(self.pending):
+            if at >= frame_count:
+                out.update(self.pending[at])
+        self.pending.clear()
+        return out
+
+    def _run(
+        self,
+        spec: StageSpec,
+        fn: Callable[[StageContext], Mapping[str, Any]],
+        rng: np.random.Generator,
+        frame: int,
+        stamp_ns: int,
+        available: dict[str, Any],
+        delivered: Mapping[str, Any],
+        *,
+        end_of_run: bool = False,
+    ) -> None:
+        """Call ``step`` or ``finish`` of one stage, check its outputs, and write them."""
         writer = self.writer
         if writer is None:
             raise PipelineError("the engine has no log writer")
-        delivered = self.pending.pop(frame, {})
-        for spec, stage, rng in zip(self.specs, self.stages, self.rngs, strict=True):
-            inputs = (
-                available if not spec.inputs else {t: available[t] for t in spec.inputs if t in available}
-            )
-            feedback = {t: delivered[t] for t in spec.feedback if t in delivered}
-            ctx = StageContext(frame, stamp_ns, inputs, feedback, rng, spec.name, self.cassette)
-            t0 = time.perf_counter_ns()
-            out = stage.step(ctx)
-            dt = time.perf_counter_ns() - t0
-            self.wall_ns[spec.name] += dt
-            for topic, msg in out.items():
-                want = spec.outputs.get(topic)
-                if want is None:
-                    raise StageError(
-                        f"stage '{spec.name}', frame {frame}: output topic {topic} is not declared "
-                        f"(declared: {', '.join(spec.outputs)})"
-                    )
-                if type(msg) is not want:
-                    raise StageError(
-                        f"stage '{spec.name}', frame {frame}: {topic} must be {want.__name__}, "
-                        f"got {type(msg).__name__}"
-                    )
-                if msg.frame != frame or msg.stamp_ns != stamp_ns:
-                    raise StageError(
-                        f"stage '{spec.name}', frame {frame}: {topic} carries frame {msg.frame} / stamp "
-                        f"{msg.stamp_ns}, expected {frame} / {stamp_ns}"
-                    )
-                msgs.freeze_arrays(msg)  # live outputs are read-only, exactly like decoded ones
-                writer.write(topic, msg, stage=spec.name)
-                available[topic] = msg
-                if topic in self.feedback_topics:
-                    at = int(getattr(msg, "apply_at_frame", frame + 1))
-                    if at <= frame:
-                        raise StageError(
-                            f"stage '{spec.name}', frame {frame}: {topic} applies at frame {at}, "
-                            "which is not in the future"
-                        )
-                    self.pending.setdefault(at, {})[topic] = msg
-            entries = self.cassette.take(spec.name)
-            if entries:
-                rec = msgs.CassetteRecord(frame, stamp_ns, spec.name, entries)
-                writer.write(f"/{spec.name}/cassette", rec, stage=spec.name)
-            if self.write_timing:
-                timing = msgs.StageTiming(frame, stamp_ns, spec.name, dt, not self.live)
-                writer.write(f"/{spec.name}/timing", timing, stage=spec.name)
+        inputs = available if not spec.inputs else {t: available[t] for t in spec.inputs if t in available}
+        feedback = {t: delivered[t] for t in spec.feedback if t in delivered}
+        ctx = StageContext(frame, stamp_ns, inputs, feedback, rng, spec.name, self.cassette)
+        t0 = time.perf_counter_ns()
+        out = fn(ctx)
+        dt = time.perf_counter_ns() - t0
+        self.wall_ns[spec.name] += dt
+        where = f"stage '{spec.name}', frame {frame}" + (" (end of run)" if end_of_run else "")
+        for topic, msg in out.items():
+            want = spec.outputs.get(topic)
+            if want is None:
+                raise StageError(
+                    f"{where}: output topic {topic} is not declared (declared: {', '.join(spec.outputs)})"
+                )
+            if type(msg) is not want:
+                raise StageError(f"{where}: {topic} must be {want.__name__}, got {type(msg).__name__}")
+            if msg.frame != frame or msg.stamp_ns != stamp_ns:
+                raise StageError(
+                    f"{where}: {topic} carries frame {msg.frame} / stamp "
+                    f"{msg.stamp_ns}, expected {frame} / {stamp_ns}"
+                )
+            msgs.freeze_arrays(msg)  # live outputs are read-only, exactly like decoded ones
+            writer.write(topic, msg, stage=spec.name)
+            available[topic] = msg
+            if topic in self.feedback_topics:
+                at = int(getattr(msg, "apply_at_frame", frame + 1))
+                if at <= frame:
+                    raise StageError(f"{where}: {topic} applies at frame {at}, which is not in the future")
+                self.pending.setdefault(at, {})[topic] = msg
+        entries = self.cassette.take(spec.name)
+        if entries:
+            rec = msgs.CassetteRecord(frame, stamp_ns, spec.name, entries)
+            writer.write(f"/{spec.name}/cassette", rec, stage=spec.name)
+        if self.write_timing:
+            timing = msgs.StageTiming(frame, stamp_ns, spec.name, dt, not self.live)
+            writer.write(f"/{spec.name}/timing", timing, stage=spec.name)
 
 
 def resolve_record_config(
@@ -208,7 +251,7 @@ def record(
     out: str | Path,
     progress: Progress | None = None,
 ) -> RunResult:
-    """Record a run live.
+    """Record a run live: every frame, then the stages' end-of-run step (``finish``).
 
     Args:
         pipeline_name: Registered pipeline name or import path.
@@ -255,6 +298,7 @@ def record(
     engine.writer = writer
     status = "complete"
     n = 0
+    end: dict[str, str] = {}
     try:
         _config_attachment(writer, cfg)
         for name, media_type, data in source.attachments():
@@ -291,6 +335,9 @@ def record(
             n += 1
             if progress:
                 progress(n, total)
+        if last_stamp is not None:
+            engine.finish(n, last_stamp, {})
+            end[END_FINISH_FRAME] = str(n)
     except KeyboardInterrupt:
         status = "stopped"
     except BaseException as exc:
@@ -302,7 +349,7 @@ def record(
             close()
     if getattr(source, "stop_reason", ""):
         status = "stopped"  # a live source ended on Ctrl-C after its last complete frame
-    writer.close({"frames": str(n), "status": status})
+    writer.close({"frames": str(n), "status": status, **end})
     wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(Path(out), n, status, stages, wall)
 
@@ -326,6 +373,9 @@ def replay(
     progress: Progress | None = None,
 ) -> RunResult:
     """Replay a log from a stage, recomputing that stage and everything after it.
+
+    Every frame is replayed, then the recomputed stages' ``finish``, which sees the parent's end-of-run
+    outputs of the stages before the start stage.
 
     Args:
         parent_path: The recorded (or replayed) log.
@@ -404,33 +454,60 @@ def replay(
     engine.writer = writer
     n = 0
     status = "complete"
+    end: dict[str, str] = {}
     try:
         _config_attachment(writer, cfg)
         if standalone:
             _copy_channels(parent, writer, exclude=set(owned) | {"config.toml"})
         total = _frame_count(parent)
-        for bundle in _frames(parent, read_topics):
+        last_stamp: int | None = None
+        finish_inputs: dict[str, Any] = {}
+        for bundle in _frames(parent, read_topics, total):
             available = {t: m for t, m in bundle.messages.items() if t != FRAME_TOPIC}
+            if FRAME_TOPIC not in bundle.messages:  # the parent's end-of-run step (checked by _frames)
+                finish_inputs = available
+                continue
             engine.step(bundle.frame, bundle.stamp_ns, available)
             writer.end_frame(bundle.frame)
+            last_stamp = bundle.stamp_ns
             n += 1
             if progress:
                 progress(n, total)
+        if last_stamp is not None:
+            engine.finish(n, last_stamp, finish_inputs)
+            end[END_FINISH_FRAME] = str(n)
     except KeyboardInterrupt:
         status = "stopped"
     except BaseException as exc:
         writer.close({"frames": str(n), "status": f"error: {exc}"})
         raise
-    writer.close({"frames": str(n), "status": status})
+    writer.close({"frames": str(n), "status": status, **end})
     wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(out_path, n, status, stages, wall)
 
 
-def _frames(parent: Log, topics: set[str]) -> Iterator[Any]:
+def _frames(parent: Log, topics: set[str], total: int | None) -> Iterator[FrameBundle]:
+    """The parent's frame bundles; a tick-less one is only allowed as the end-of-run step.
+
+    The end-of-run step is the bundle of frame ``total`` (the number of ticks), and only when a file
+    of the parent chain records that its end-of-run step ran at that frame (``fslam.end``
+    ``finish_frame``), which tells it apart from a frame cut short by an interrupted recording.
+    """
+    finished = {lf.end.get(END_FINISH_FRAME) for lf in parent.files}
     for bundle in parent.iter_frames(sorted(topics)):
-        if FRAME_TOPIC not in bundle.messages:
-            raise PipelineError(f"{parent.path}: frame {bundle.frame} has no {FRAME_TOPIC} tick")
-        yield bundle
+        if FRAME_TOPIC in bundle.messages:
+            yield bundle
+            continue
+        if total is not None and bundle.frame == total and str(total) in finished:
+            yield bundle
+            continue
+        if total is None:
+            what = f"(the log has no {FRAME_TOPIC} channel)"
+        elif bundle.frame == total:
+            what = "and the log records no end-of-run step at that frame (a recording cut short?)"
+        else:
+            what = f"and is not the end-of-run step (frame {total})"
+        raise PipelineError(f"{parent.path}: frame {bundle.frame} has no {FRAME_TOPIC} tick {what}")
 
 
 def _frame_count(log: Log) -> int | None:

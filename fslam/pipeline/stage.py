@@ -3,6 +3,9 @@
 A stage is a small object with explicit state and a ``step`` that maps this frame's input messages to
 output messages. It reads no clock and no global state; its only randomness is the generator the
 runner seeds for it from the config, and its only external calls go through the cassette.
+
+A stage may also implement ``finish``, the end-of-run step (a pseudo-frame after the last frame; see
+:class:`Stage`).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from fslam.msgs import Frame
 from fslam.pipeline.cassette import Cassette, CassetteResponse
 
 __all__ = [
+    "FinishingStage",
     "PipelineSpec",
     "Source",
     "SourceEnv",
@@ -30,15 +34,18 @@ __all__ = [
 
 @dataclass
 class StageContext:
-    """What a stage sees for one frame.
+    """What a stage sees for one frame (or for the end-of-run step).
 
     Attributes:
-        frame: Frame index.
-        stamp_ns: Source stamp of the frame.
-        inputs: Messages of this frame from earlier stages, by logical topic (recorded or recomputed).
+        frame: Frame index; in ``finish`` the number of frames (one past the last frame index).
+        stamp_ns: Source stamp of the frame; in ``finish`` the stamp of the last frame.
+        inputs: Messages of this frame from earlier stages, by logical topic (recorded or recomputed);
+            in ``finish`` the outputs of the earlier stages' ``finish``.
         feedback: Messages from later stages delivered at this frame (e.g. ``/optimize/poses`` with
-            ``apply_at_frame`` equal to this frame), by logical topic.
+            ``apply_at_frame`` equal to this frame), by logical topic; in ``finish`` the pending ones
+            whose ``apply_at_frame`` is at or after the end.
         rng: The stage's generator (persistent across frames, seeded from the config).
+        stage: Name of the stage.
     """
 
     frame: int
@@ -63,10 +70,34 @@ class StageContext:
 
 
 class Stage(Protocol):
-    """A pipeline stage."""
+    """A pipeline stage.
+
+    Besides ``step``, a stage may implement the optional end-of-run step
+
+    .. code-block:: python
+
+        def finish(self, ctx: StageContext) -> Mapping[str, Any]: ...
+
+    (the runner looks it up with ``getattr``; see :class:`FinishingStage`). After the last frame,
+    ``record`` and ``replay`` call ``finish`` on every recomputed stage in pipeline order, as a
+    pseudo-frame: ``ctx.frame`` is the number of frames and ``ctx.stamp_ns`` the last frame's stamp.
+    Its outputs carry that frame and stamp, are checked like per-frame outputs, go to the stage's
+    normal topics (no ``/source/frame`` tick is written for the pseudo-frame), and reach later stages'
+    ``finish`` through ``ctx.inputs``. Feedback still pending at the end (``apply_at_frame`` at or after
+    the frame count) is delivered to ``finish``; per topic the message with the greatest apply frame
+    wins, and among equal ones the last produced. A run with no frames calls no ``finish``.
+    """
 
     def step(self, ctx: StageContext) -> Mapping[str, Any]:
         """Process one frame; return output messages by logical topic (a subset of the declared ones)."""
+        ...
+
+
+class FinishingStage(Stage, Protocol):
+    """A stage with the optional end-of-run step (for type checking stage implementations)."""
+
+    def finish(self, ctx: StageContext) -> Mapping[str, Any]:
+        """Run once after the last frame; return output messages by logical topic, like ``step``."""
         ...
 
 

@@ -81,7 +81,8 @@ def _run(report: BenchReport, sequence: str, variant: str) -> dict[str, Any]:
 
 
 def test_outputs_and_tables(first_run: tuple[Path, BenchReport]) -> None:
-    """README, results.json and the PNG plots are written; the tables show ATE, n/a graphs and the study."""
+    """README, results.json and the PNG plots are written; the tables show ATE, the mapper's graph metrics
+    (n/a only for the variant whose replay fails) and the study."""
     tmp, report = first_run
     out = tmp / "results"
     data = json.loads((out / "results.json").read_text())
@@ -108,8 +109,17 @@ def test_outputs_and_tables(first_run: tuple[Path, BenchReport]) -> None:
     assert data["results"]["plots"] == list(PNGS)
     gt = _run(report, "tiny/s0", "gt")
     assert gt["status"] == "ok" and gt["ate"]["optimized"]["rmse_mm"] < 5.0
-    assert gt["graph"] == {"available": False, "note": gt["graph"]["note"], "profiles": {}}
-    assert "/map/graph" in gt["graph"]["note"]
+    graph = gt["graph"]
+    assert graph["available"] and graph["note"] == "" and set(graph["profiles"]) == {"openfungraph", "hhofg"}
+    ofg = graph["profiles"]["openfungraph"]
+    assert ofg["n_pred_nodes"] > 0 and [n["k"] for n in ofg["nodes"]] == [3, 10]
+    for r in [n["categories"]["overall"] for n in ofg["nodes"]] + [t["overall"] for t in ofg["triplets"]]:
+        assert r["total"] > 0 and r["recall"] == pytest.approx(r["hits"] / r["total"])
+    assert ofg["nodes"][-1]["categories"]["overall"]["hits"] > 0
+    gt_rows = [line for line in readme.splitlines() if line.startswith("| GT pose | gt | ")]
+    assert gt_rows and not any("n/a" in line for line in gt_rows)
+    broken_rows = [line for line in readme.splitlines() if line.startswith("| Estimated pose | broken | ")]
+    assert broken_rows and all("n/a" in line for line in broken_rows)
     assert set(gt["timing"]) >= {"track", "perceive"}
     rgbd = _run(report, "tiny/s0", "rgbd")
     assert rgbd["status"] == "ok" and rgbd["ate"]["optimized"]["n_pairs"] > 5
@@ -162,10 +172,13 @@ def test_record_key_follows_the_config() -> None:
 def test_graph_metrics_appear_once_the_log_has_a_graph(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """With a predicted graph in the log (here: the ground truth itself), the tables show recall, as fslam eval."""
-    monkeypatch.setattr(
-        log_eval, "log_predicted_graph", lambda log: oracle_graph(log_eval.log_ground_truth_graph(log))
-    )
+    """With the log's predicted graph replaced by the ground truth itself (recall known to be 1), the tables
+    show the same recall as fslam eval."""
+
+    def oracle(log: Any, readout: log_eval.GraphReadout = log_eval.GraphReadout.OU) -> Any:
+        return oracle_graph(log_eval.log_ground_truth_graph(log))
+
+    monkeypatch.setattr(log_eval, "log_predicted_graph", oracle)
     text = """
 [suite]
 seeds = [0]

@@ -61,16 +61,19 @@ def test_rerun_mcap_check_accepts_our_files(tmp_path: Path) -> None:
 
 
 def test_small_channels_never_share_chunks_with_bulk_payloads(tmp_path: Path) -> None:
-    """Images, depth, masks and features go to bulk chunks; no chunk mixes the lanes."""
+    """Images, depth, masks and features go to bulk chunks, observations to mid; no chunk mixes the lanes."""
     path = write_log(
-        tmp_path / "all.mcap", every_type(6), LogConfig(small_chunk_bytes=2048, bulk_chunk_bytes=8192)
+        tmp_path / "all.mcap",
+        every_type(6),
+        LogConfig(small_chunk_bytes=2048, mid_chunk_bytes=4096, bulk_chunk_bytes=8192),
     )
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
     lane = {cid: c.metadata["fslam.lane"] for cid, c in summary.channels.items()}
-    assert {lane[c] for c in lane} == {"small", "bulk"}
+    assert {lane[c] for c in lane} == {"small", "mid", "bulk"}
     assert {summary.channels[c].topic for c in lane if lane[c] == "bulk"} >= {"/sensor/rgb", "/sensor/depth"}
+    assert {summary.channels[c].topic for c in lane if lane[c] == "mid"} == {"/test/observationset"}
     for ci in summary.chunk_indexes:
         lanes = {lane[cid] for cid in ci.message_index_offsets}
         assert len(lanes) == 1, f"chunk at {ci.chunk_start_offset} mixes {lanes}"

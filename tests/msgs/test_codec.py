@@ -78,22 +78,17 @@ def test_wrong_types_are_refused_with_the_field_named() -> None:
     missing = msgs.TrackingResult(0, 0, 1, -1, False, None, np.eye(4), msgs.TrackStatus.OK, 0, 0, 0.0, -1, "")  # type: ignore[arg-type]
     with pytest.raises(msgs.MessageError, match="T_kf_cam"):
         codec.encode(missing)
-    obs = msgs.NodeObservation(
-        0,
-        "x",
-        msgs.Role.U,
-        1.0,
-        np.zeros((0, 3), np.float32),
-        (0.0, 0.0),
-        (0.0,) * 3,
-        (0.0,) * 3,
-        0,
-        0.0,
-        0.0,
-        False,
-    )  # type: ignore[arg-type]
+    rng = np.random.default_rng(1)
+    obs = sample_message(msgs.ObservationSet, rng)
+    while not obs.observations:
+        obs = sample_message(msgs.ObservationSet, rng)
+    node = obs.observations[0]
+    short = dataclasses.replace(node, centroid_cam=(0.0, 0.0))  # type: ignore[arg-type]
     with pytest.raises(msgs.MessageError, match="centroid_cam"):
-        msgs.codec_for(msgs.ObservationSet).encode(msgs.ObservationSet(0, 0, 0, (obs,), ()))
+        msgs.codec_for(msgs.ObservationSet).encode(dataclasses.replace(obs, observations=(node, short)))
+    codec = msgs.codec_for(msgs.ObservationSet)
+    good = dataclasses.replace(obs, observations=(node,))
+    assert msgs.messages_equal(codec.decode(codec.encode(good)), good)
 
 
 def test_unknown_enum_value_on_decode_is_an_error() -> None:

@@ -6,7 +6,20 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
-from fslam.perceive import LlmClient, LlmConfig, LlmReasoner, SceneConfig, SimulatedLlm, SimulatedLlmServer
+import numpy as np
+
+from fslam.perceive import (
+    LlmClient,
+    LlmConfig,
+    LlmReasoner,
+    SceneConfig,
+    SimulatedLlm,
+    SimulatedLlmServer,
+    live_caller,
+)
+from fslam.perceive.relations2d import PromptSet
+from fslam.perceive.sim_segmenter import SimSegmenter
+from fslam.perceive.sim_tagger import SimTagger
 
 #: The API key used in the tests (a made-up value that must never be recorded).
 KEY = "sk-fslam-test-7f3a9c1e5b2d4f60aa"
@@ -54,3 +67,46 @@ def a_request(kind: str = "atlas", scene: str = "kitchen", tags: Sequence[str] =
     if kind == "scene":
         return r.scene_request(tags)
     return r.incremental_request(tags, ("ceiling light",), scene)
+
+
+def perceive_frames(
+    seq: Any,
+    poses: Sequence[tuple[int, Any]],
+    *,
+    seed: int = 0,
+    fixed_scene: str = "",
+    llm: SimulatedLlm | None = None,
+) -> list[tuple[int, Any, Any, Any]]:
+    """Run the simulated front end (tagger → reasoner with the in-process LLM → segmenter) on poses.
+
+    Args:
+        seq: A :class:`~fslam.sources.synthetic.SyntheticSequence` (its scene, camera and renderer).
+        poses: ``(frame index, T_world_cam)`` in order; the index seeds the frame's draws.
+        seed: Seed of the tagger and segmenter draws.
+        fixed_scene: Lock this scene type from the start (empty: lock by votes, as a run does).
+        llm: The simulated LLM (default: error-free).
+
+    Returns:
+        Per pose ``(frame, instance mask, FrameResult, SimDetections)``.
+    """
+    cfg = sim_config(scene=scene_cfg(fixed_scene=fixed_scene))
+    reasoner = LlmReasoner(cfg)
+    caller = live_caller(sim_client(cfg, llm))
+    scene = seq.scene
+    tagger, segmenter = SimTagger(), SimSegmenter()
+    out = []
+    for frame, T in poses:
+        _, inst = seq.renderer.geometry(T)
+        tags, _ = tagger.tag(
+            inst, scene.nodes, np.random.default_rng([seed, frame, 1]), scene.scene_type.value
+        )
+        fr = reasoner.step(tags, caller, frame=frame).frame_result
+        js = fr.to_json()
+        prompts = PromptSet.from_present(
+            js["present"], js["remote_relation_candidates"], scene_type=fr.scene_type
+        )
+        sim = segmenter.segment(
+            inst, scene.nodes, seq.camera, T, prompts, np.random.default_rng([seed, frame, 2]), frame=frame
+        )
+        out.append((frame, inst, fr, sim))
+    return out

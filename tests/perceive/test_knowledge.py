@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import pytest
 
+from fslam.msgs.base import Role
 from fslam.perceive import (
     KNOWLEDGE,
     SYNONYMS,
+    ObjectEntry,
+    ObjectSpec,
     SanitizeConfig,
+    UnitSpec,
     atlas,
     atlas_json,
     canonical_label,
     find_object,
+    label_role,
     sanitize_atlas,
     synonyms,
 )
@@ -64,9 +69,43 @@ def test_remote_relations() -> None:
     assert rel[("livingroom", "light switch", "lamp")] == "toggle to turn on or off"
     assert rel[("kitchen", "electric outlet", "kettle")] == "plug in to power"
     assert rel[("livingroom", "remote control", "tv")] == "press to turn on or change channel"
-    for k in KNOWLEDGE.values():  # both endpoints of every edge are objects of the scene
+    # the synthetic world's switches control lamps in every room type
+    assert all(rel[(s, "light switch", "lamp")] == "toggle to turn on or off" for s in KNOWLEDGE)
+    for k in KNOWLEDGE.values():  # both ends of every edge are entries of the scene; sources are units
         names = {o.label for o in k.objects}
         assert all(r.source in names and r.target in names for r in k.remote)
+        assert all(k.role(r.source) is Role.U and k.role(r.target) is Role.O for r in k.remote)
+
+
+def test_controllers_are_standalone_units() -> None:
+    """Switches, outlets and remote controls are U entries without carriers or units (OpenFunGraph's roles)."""
+    for k in KNOWLEDGE.values():
+        for label in ("light switch", "electric outlet"):
+            spec = k.object(label)
+            assert spec is not None and spec.role is Role.U and not spec.carriers and not spec.direct_units
+            assert spec.entry().to_json() == {
+                "object": label,
+                "roles": ["U"],
+                "functional_carriers": [],
+                "direct_interactive_units": [],
+            }
+    remote = KNOWLEDGE["livingroom"].object("remote control")
+    assert remote is not None and remote.role is Role.U
+    for tag, role in (
+        ("remote", Role.U),
+        ("wall switch", Role.U),
+        ("socket", Role.U),
+        ("handle", Role.U),
+        ("drawer", Role.C),
+        ("cupboard", Role.O),
+        ("lamp", Role.O),
+    ):
+        assert label_role(tag, "kitchen") is role, tag
+    assert label_role("zebra") is None
+    with pytest.raises(PerceiveError, match="standalone unit"):
+        ObjectSpec("remote control", direct_units=(UnitSpec("button", "", "press"),), role=Role.U)
+    with pytest.raises(PerceiveError, match="object"):
+        ObjectEntry("door", role=Role.C)
 
 
 def test_synonyms_map_back_to_one_label() -> None:

@@ -157,12 +157,13 @@ def test_reply_that_stays_truncated_fails_after_n_attempts(
 
 def test_simulated_llm_truncates_at_its_budget(server: SimulatedLlmServer, sleeps: Sleeps) -> None:
     """The simulated LLM itself cuts a reply longer than max_tokens; growth reaches a full reply."""
-    cfg = http_config(server, max_tokens=400)
+    # the kitchen atlas is about 3.8k characters: cut at 450 and 675 tokens, whole at 1012 (4 chars each)
+    cfg = http_config(server, max_tokens=450)
     request = a_request("atlas")
-    request["body"]["max_tokens"] = 400
+    request["body"]["max_tokens"] = 450
     reply = LlmClient(cfg, sleep=sleeps, environ={"DEEPSEEK_API_KEY": KEY}).complete(request)
     budgets = [r.max_tokens for r in server.requests]
-    assert budgets[0] == 400 and len(budgets) == 3 and budgets == sorted(budgets)
+    assert budgets[0] == 450 and len(budgets) == 3 and budgets == sorted(budgets)
     assert reply.parsed["scene_type"] == "kitchen"
 
 

@@ -138,9 +138,11 @@ def test_frame_result_after_the_lock() -> None:
     assert (
         fr.role_of("cabinet") is Role.O and fr.role_of("drawer") is Role.C and fr.role_of("handle") is Role.U
     )
+    # switches and outlets are interaction units without a local parent (standalone units)
+    assert fr.role_of("light switch") is Role.U and fr.role_of("electric outlet") is Role.U
     assert ("light switch", "ceiling light") in {(r.source, r.target) for r in fr.remote}
     # the incremental prompt carried the atlas remote endpoints as its whitelist
-    assert "REMOTE_ENDPOINTS: ceiling light, electric outlet, kettle, light switch, microwave" in (
+    assert "REMOTE_ENDPOINTS: ceiling light, electric outlet, kettle, lamp, light switch, microwave" in (
         steps[2].exchanges[0].request_json
     )
     # a cupboard (a synonym the atlas does not use) is its own object with the cabinet's structure
@@ -150,15 +152,48 @@ def test_frame_result_after_the_lock() -> None:
 
 
 def test_incremental_remote_edges_need_both_endpoints_present() -> None:
-    """An edge to an object absent from present is dropped from the frame result."""
+    """An edge to an object absent from present is dropped; a standalone unit (U) is a valid end."""
     inc = OcuStructure(
-        (ObjectEntry("lamp"), ObjectEntry("light switch")),
+        (ObjectEntry("lamp"), ObjectEntry("light switch", role=Role.U)),
         (RemoteCandidate("light switch", "lamp", "toggle"), RemoteCandidate("light switch", "fan", "toggle")),
     )
     fr = merge_frame_result(
         atlas=None, incremental=inc, observed_tags=(), unknown_tags=(), scene=SceneState()
     )
     assert fr.remote == (RemoteCandidate("light switch", "lamp", "toggle"),)
+
+
+def test_standalone_units_stay_entries_of_present_with_role_u() -> None:
+    """A U entry is kept (with no carriers) and wins a merge with an O entry of the same name."""
+    atlas = Atlas(
+        "livingroom",
+        (
+            ObjectEntry("tv", direct_units=(DirectUnitEntry("button", "press"),)),
+            ObjectEntry("remote control"),
+        ),
+        (RemoteCandidate("remote control", "tv", "operates"),),
+    )
+    inc = OcuStructure(
+        (ObjectEntry("remote control", role=Role.U), ObjectEntry("light switch", role=Role.U)),
+        (RemoteCandidate("light switch", "tv", "powers"),),
+    )
+    fr = merge_frame_result(
+        atlas=atlas, incremental=inc, observed_tags=(), unknown_tags=(), scene=SceneState()
+    )
+    assert [(o.name, o.role) for o in fr.present] == [
+        ("tv", Role.O),
+        ("remote control", Role.U),
+        ("light switch", Role.U),
+    ]
+    assert fr.role_of("remote control") is Role.U and fr.role_of("button") is Role.U
+    assert {(r.source, r.target) for r in fr.remote} == {("light switch", "tv"), ("remote control", "tv")}
+    js = fr.to_json()
+    assert js["present"][1] == {
+        "object": "remote control",
+        "roles": ["U"],
+        "functional_carriers": [],
+        "direct_interactive_units": [],
+    }
 
 
 def test_a_label_in_several_roles_keeps_its_lowest_role() -> None:

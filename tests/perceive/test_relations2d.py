@@ -59,7 +59,7 @@ def det(label: str, role: Role, mask: np.ndarray, score: float = 0.9) -> Det2D:
 
 
 def cabinet_prompts(**kw: object) -> PromptSet:
-    """cabinet (O) → drawer (C) → handle (U); jar → lid; light switch → lamp remote."""
+    """cabinet (O) → drawer (C) → handle (U); jar → lid; light switch (standalone U) → lamp remote."""
     return PromptSet.from_present(
         [
             {
@@ -75,7 +75,7 @@ def cabinet_prompts(**kw: object) -> PromptSet:
                 ],
             },
             {"object": "jar", "direct_interactive_units": [{"unit": "lid", "ou_relation": "twist"}]},
-            {"object": "light switch"},
+            {"object": "light switch", "roles": ["U"]},
             {"object": "lamp"},
         ],
         [{"from_object": "light switch", "to_object": "lamp", "relation": "toggle"}],
@@ -362,21 +362,49 @@ def test_r1_drops_units_without_allowed_detected_containing_parent() -> None:
     }
 
 
+def test_r1_keeps_standalone_units_that_are_remote_endpoints() -> None:
+    """A light switch (U, no parent label) is kept as a remote end; not without its remote or the option."""
+    prompts = cabinet_prompts()
+    dets = [
+        det("light switch", Role.U, rect((60, 60, 65, 70))),
+        det("lamp", Role.O, rect((0, 60, 20, 90))),
+    ]
+    keep, drops = rule_r1(dets, range(2), prompts)
+    assert keep == [0, 1] and drops == []
+    assert prompts.role("light switch") is Role.U and prompts.stage("light switch") == 1
+    assert prompts.stage("handle") == 2 and prompts.stage("drawer") == 1
+    keep, drops = rule_r1(dets, range(2), prompts, Rules2DConfig(keep_remote_units=False))
+    assert keep == [1] and [(d.index, d.reason) for d in drops] == [(0, "no allowed parent label")]
+    no_remote = PromptSet.from_present(
+        [{"object": "light switch", "roles": ["U"]}, {"object": "lamp"}],
+    )
+    keep, _ = rule_r1(dets, range(2), no_remote)
+    assert keep == [1]
+
+
 def test_r2_drops_parents_without_units_except_remote_endpoints() -> None:
-    """A drawer without a handle goes; the lamp and light switch (remote ends) stay."""
+    """A drawer without a handle goes; the lamp (remote target) stays, and so does a switch listed as O."""
     prompts = cabinet_prompts()
     dets = [
         det("drawer", Role.C, rect((0, 0, 49, 49))),
         det("handle", Role.U, rect((10, 10, 20, 12))),
         det("drawer", Role.C, rect((60, 0, 109, 49))),
         det("lamp", Role.O, rect((0, 60, 20, 90))),
-        det("light switch", Role.O, rect((60, 60, 65, 70))),
+        det("light switch", Role.U, rect((60, 60, 65, 70))),
         det("cabinet", Role.O, rect((0, 0, 119, 52))),
     ]
     keep, drops = rule_r2(dets, range(6), prompts)
     assert keep == [0, 1, 3, 4, 5] and [d.index for d in drops] == [2]
     keep, _ = rule_r2(dets, range(6), prompts, Rules2DConfig(keep_parent_without_u=True))
     assert keep == list(range(6))
+    # an LLM that lists the switch as an object (the reference's DeepSeek does): r2 protects it
+    as_object = PromptSet.from_present(
+        [{"object": "light switch"}, {"object": "lamp"}],
+        [{"from_object": "light switch", "to_object": "lamp"}],
+    )
+    switch = det("light switch", Role.O, rect((60, 60, 65, 70)))
+    assert as_object.role("light switch") is Role.O
+    assert rule_r2([switch], [0], as_object)[0] == [0]
 
 
 def test_r2_protects_carriers_of_remote_endpoint_objects() -> None:
@@ -387,7 +415,7 @@ def test_r2_protects_carriers_of_remote_endpoint_objects() -> None:
                 "object": "microwave",
                 "functional_carriers": [{"carrier": "door", "interactive_units": [{"unit": "handle"}]}],
             },
-            {"object": "electric outlet"},
+            {"object": "electric outlet", "roles": ["U"]},
         ],
         [{"from_object": "electric outlet", "to_object": "microwave"}],
     )
@@ -464,7 +492,7 @@ def test_remote_evidence_uses_the_best_detection_per_label_and_the_min_score() -
     prompts = cabinet_prompts()
     dets = [
         Det2D("lamp", Role.O, 0.7, (0, 0, 9, 9)),
-        Det2D("light switch", Role.O, 0.8, (20, 0, 29, 9)),
+        Det2D("light switch", Role.U, 0.8, (20, 0, 29, 9)),
         Det2D("lamp", Role.O, 0.95, (40, 0, 49, 9)),
     ]
     (ev,) = remote_evidence(dets, range(3), prompts)

@@ -8,6 +8,7 @@ from typing import Any
 
 import pytest
 
+from fslam.msgs.base import Role
 from fslam.perceive import (
     MalformedReplyError,
     ObjectEntry,
@@ -67,6 +68,24 @@ def test_objects_not_among_the_input_tags_are_dropped() -> None:
     raw = {"objects": [obj("kettle"), obj("toaster"), obj("Cutting Board"), obj("kettle")]}
     out = incremental(raw, ["kettle", "cuttingboard", "jar"])
     assert out.objects == (ObjectEntry("kettle"), ObjectEntry("cuttingboard"))
+
+
+def test_entries_of_role_u_are_standalone_units() -> None:
+    """roles ["U"] (any case, also with "O") and no carriers or units: a standalone unit; otherwise an object."""
+    switch = {**obj("light switch"), "roles": ["U"]}
+    outlet = {**obj("electric outlet"), "roles": ["O", "u"]}
+    remote = {**obj("remote control", direct=["button"]), "roles": ["U"]}  # has a unit: an object
+    tags = ["light switch", "electric outlet", "remote control", "kettle"]
+    raw = {"objects": [switch, outlet, remote, {**obj("kettle"), "roles": "U"}]}
+    out = incremental(raw, tags)
+    assert [(o.name, o.role.value) for o in out.objects] == [
+        ("light switch", "U"),
+        ("electric outlet", "U"),
+        ("remote control", "O"),
+        ("kettle", "O"),  # roles is not a list
+    ]
+    assert out.objects[0] == ObjectEntry("light switch", role=Role.U)
+    assert out.objects[0].to_json()["roles"] == ["U"]
 
 
 def test_remote_edge_from_a_non_controller_is_dropped() -> None:

@@ -261,7 +261,7 @@ def test_same_seed_same_bytes_other_seed_other_bytes(kitchen_small: World) -> No
 def test_relation_hints_are_consistent_with_the_rules(kitchen_small: World) -> None:
     """Hints refer to real detections, carry one status per child and type, and ambiguous means unselected."""
     statuses = set()
-    units = contained = remote = 0
+    units = contained = remote = standalone = 0
     for out in kitchen_small.run():
         ds = out.detections
         for r in ds.remote:
@@ -291,12 +291,16 @@ def test_relation_hints_are_consistent_with_the_rules(kitchen_small: World) -> N
                 assert not any(h.selected for h in hs)
             statuses.add(hs[0].status)
         for d in ds.detections:  # r1 ran on every unit (a later rule may still remove its parent)
-            if d.role is Role.U:
+            if d.role is Role.U and not kitchen_small.prompts.allowed_parents(d.label, d.role):
+                # a standalone unit (switch, outlet): r1 keeps it as a remote endpoint, it has no parent
+                assert d.label in kitchen_small.prompts.remote_endpoints()
+                standalone += 1
+            elif d.role is Role.U:
                 units += 1
                 contained += any(h.child_det == d.det_id and h.contain >= 0.9 for h in ds.relations)
     assert {RelationStatus.CONFIRMED, RelationStatus.CONFIRMED_MASK} <= statuses
     assert contained >= 0.9 * units > 50
-    assert remote > 5
+    assert remote > 5 and standalone > 5
 
 
 def test_stage_two_prompts_only_the_units_of_surviving_parents(kitchen_small: World) -> None:

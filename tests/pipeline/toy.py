@@ -1,11 +1,14 @@
-"""A three-stage test pipeline with state, seeded randomness, a cassette call and feedback.
+"""A three-stage test pipeline with state, seeded randomness, a cassette call, feedback and ``finish``.
 
 * ``alpha`` (a tracker stand-in): ground-truth pose plus seeded noise plus the latest correction fed
-  back by ``gamma``; state: the correction and a frame counter.
+  back by ``gamma``; state: the correction and a frame counter. Its ``finish`` applies a correction
+  still pending at the end and writes the final offset and correction count on ``/alpha/final``.
 * ``beta``: accumulates alpha's travelled distance; asks an external "oracle" through the cassette
-  every frame (the live oracle is a deterministic function, as a recorded service would be).
+  every frame (the live oracle is a deterministic function, as a recorded service would be). Its
+  ``finish`` asks the oracle once more and writes ``/beta/final`` from its total and ``/alpha/final``.
 * ``gamma``: decides "high"/"low" against a threshold on beta's sum, and every ``every`` frames
-  sends a seeded correction back to alpha, applied ``delay`` frames later.
+  sends a seeded correction back to alpha, applied ``delay`` frames later. Its ``finish`` writes a
+  ``final`` decision on its normal ``/gamma/decision`` topic from ``/beta/final``.
 """
 
 from __future__ import annotations
@@ -61,11 +64,16 @@ class Alpha:
         self.cfg = cfg
         self.offset = np.zeros(3)
         self.count = 0
+        self.corrections = 0
 
-    def step(self, ctx: StageContext) -> Mapping[str, Any]:
+    def _apply(self, ctx: StageContext) -> None:
         corr = ctx.feedback.get("/gamma/correction")
         if corr is not None:
             self.offset = self.offset + corr.T_world_kf[0, :3, 3]
+            self.corrections += 1
+
+    def step(self, ctx: StageContext) -> Mapping[str, Any]:
+        self._apply(ctx)
         frame: msgs.Frame = ctx.inputs["/sensor"]
         assert frame.T_world_cam_gt is not None
         T = frame.T_world_cam_gt.copy()
@@ -88,6 +96,12 @@ class Alpha:
         )
         return {"/alpha/result": res}
 
+    def finish(self, ctx: StageContext) -> Mapping[str, Any]:
+        self._apply(ctx)
+        scores = (*(float(v) for v in self.offset), float(self.corrections), float(self.count))
+        tags = msgs.Tags(ctx.frame, ctx.stamp_ns, ("x", "y", "z", "corrections", "frames"), scores, "alpha")
+        return {"/alpha/final": tags}
+
 
 class Beta:
     def __init__(self, cfg: BetaConfig, env: StageEnv) -> None:
@@ -104,6 +118,14 @@ class Beta:
         resp = ctx.call("oracle", request, lambda: (oracle(request), "text/plain"))
         tags = msgs.Tags(ctx.frame, ctx.stamp_ns, (resp.text(),), (self.total,), "oracle")
         return {"/beta/tags": tags}
+
+    def finish(self, ctx: StageContext) -> Mapping[str, Any]:
+        alpha: msgs.Tags | None = ctx.inputs.get("/alpha/final")  # absent when the log lacks the step
+        offset = sum(alpha.scores[:3]) if alpha is not None else 0.0
+        request = {"prompt": self.cfg.prompt, "final": round(self.total, 6), "offset": round(offset, 9)}
+        resp = ctx.call("oracle", request, lambda: (oracle(request), "text/plain"))
+        tags = msgs.Tags(ctx.frame, ctx.stamp_ns, (resp.text(),), (self.total, offset), "oracle")
+        return {"/beta/final": tags}
 
 
 class Gamma:
@@ -137,6 +159,12 @@ class Gamma:
             )
         return out
 
+    def finish(self, ctx: StageContext) -> Mapping[str, Any]:
+        beta: msgs.Tags | None = ctx.inputs.get("/beta/final")
+        total = beta.scores[0] if beta is not None else float("nan")
+        decision = msgs.Tags(ctx.frame, ctx.stamp_ns, ("final",), (float(self.decisions), total), "gamma")
+        return {"/gamma/decision": decision}
+
 
 PIPELINE = PipelineSpec(
     name=PIPELINE_PATH,
@@ -144,18 +172,24 @@ PIPELINE = PipelineSpec(
         StageSpec(
             "alpha",
             AlphaConfig,
-            {"/alpha/result": msgs.TrackingResult},
+            {"/alpha/result": msgs.TrackingResult, "/alpha/final": msgs.Tags},
             Alpha,
             inputs=("/sensor",),
             feedback=("/gamma/correction",),
         ),
-        StageSpec("beta", BetaConfig, {"/beta/tags": msgs.Tags}, Beta, inputs=("/alpha/result",)),
+        StageSpec(
+            "beta",
+            BetaConfig,
+            {"/beta/tags": msgs.Tags, "/beta/final": msgs.Tags},
+            Beta,
+            inputs=("/alpha/result", "/alpha/final"),
+        ),
         StageSpec(
             "gamma",
             GammaConfig,
             {"/gamma/decision": msgs.Tags, "/gamma/correction": msgs.PoseUpdate},
             Gamma,
-            inputs=("/beta/tags",),
+            inputs=("/beta/tags", "/beta/final"),
         ),
     ),
     doc="test pipeline",

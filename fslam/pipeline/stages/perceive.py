@@ -33,7 +33,7 @@ from fslam.msgs import (
     TrackingResult,
     codec_for,
 )
-from fslam.perceive import LlmClient, LlmConfig, LlmReasoner, SimulatedLlm, context_caller
+from fslam.perceive import LlmClient, LlmConfig, LlmReasoner, SimLlmConfig, SimulatedLlm, context_caller
 from fslam.perceive.relations2d import PromptSet
 from fslam.perceive.sim_segmenter import SimSegmenter, SimSegmenterConfig
 from fslam.perceive.sim_tagger import SimTagger, SimTaggerConfig
@@ -82,13 +82,17 @@ class PerceiveConfig:
         SegmenterBackend.SIMULATED, "Segmenter: simulated, or sam3 (needs its weights and a GPU)."
     )
     keyframes_only: bool = setting(
-        False, "Perceive keyframes only (the runtime-optimised variant); the paper perceives every frame."
+        False, "Perceive keyframes only, from the first frame; the paper perceives every frame."
+    )
+    keyframes_only_after_lock: bool = setting(
+        False, "RT variant: once the scene is locked, perceive keyframes only (the paper's Ours w/ RT)."
     )
     hint_only: tuple[str, ...] = setting(
         (), "Labels prompted only as parents' hints, then dropped (ref: cabinet)."
     )
     suppressed: tuple[str, ...] = setting((), "Object labels never prompted (reference: stove).")
     sim_llm_model: str = setting("fslam-simulated-llm", "Model name of the simulated LLM back end.")
+    sim_llm: SimLlmConfig = field(default_factory=SimLlmConfig)
     llm: LlmConfig = field(default_factory=LlmConfig)
     sim_tagger: SimTaggerConfig = field(default_factory=SimTaggerConfig)
     sim_segmenter: SimSegmenterConfig = field(default_factory=SimSegmenterConfig)
@@ -121,8 +125,10 @@ class PerceiveStage:
         if cfg.segmenter is SegmenterBackend.SAM3:
             raise _unavailable("SAM3 segmenter", "the sam3 package, its checkpoint and a GPU")
         if cfg.llm_backend is LlmBackend.SIMULATED:
-            llm_cfg = replace(cfg.llm, base_url=SIM_LLM_URL, model=cfg.sim_llm_model, require_api_key=False)
-            self.client = LlmClient(llm_cfg, transport=SimulatedLlm(model=cfg.sim_llm_model).transport)
+            # the suffix keeps cassette entries of different simulated error settings apart (empty at 0)
+            model = cfg.sim_llm_model + cfg.sim_llm.model_suffix()
+            llm_cfg = replace(cfg.llm, base_url=SIM_LLM_URL, model=model, require_api_key=False)
+            self.client = LlmClient(llm_cfg, transport=SimulatedLlm(model=model, cfg=cfg.sim_llm).transport)
         else:
             llm_cfg = cfg.llm
             self.client = LlmClient(llm_cfg)
@@ -134,6 +140,7 @@ class PerceiveStage:
         self._nodes: Any = None
         self._scene_type = "unknown"
         self._codec = codec_for(DetectionSet)
+        self._locked = False
 
     def _frame_rng(self, ctx: StageContext, service: int) -> np.random.Generator:
         # One generator per call, seeded by (stage seed, frame, service): a simulated response is a
@@ -150,7 +157,7 @@ class PerceiveStage:
             self._scene_type = str(scene.scene_type.value)
 
     def step(self, ctx: StageContext) -> Mapping[str, Any]:
-        if self.cfg.keyframes_only:
+        if self.cfg.keyframes_only or (self.cfg.keyframes_only_after_lock and self._locked):
             track: TrackingResult | None = ctx.inputs.get("/track/result")
             if track is None or not track.is_keyframe:
                 return {}
@@ -169,6 +176,7 @@ class PerceiveStage:
             tags, context_caller(ctx, self.client), frame=ctx.frame, stamp_ns=ctx.stamp_ns
         )
         fr = step.frame_result
+        self._locked = self._locked or fr.scene_locked
         fr_json = fr.to_json()
         out: dict[str, Any] = {
             "/perceive/tags": Tags(ctx.frame, ctx.stamp_ns, tags, scores, f"{self.cfg.tagger.value}"),

@@ -49,6 +49,18 @@ def _storage_capacity(scene_type: SceneType, room: Vec3) -> int:
     return int((lx - 1.4) // _MODULE_W)
 
 
+def _west_run_span(cfg: SceneConfig) -> tuple[float, float]:
+    """Where a west run may stand, in the west wall's frame (x from the north-west corner)."""
+    start = 0.66 if cfg.opposite_run else 0.3  # clear of the opposite run's base cabinets
+    return start, cfg.room_size_m[1] - 0.7  # clear of the fridge in the south-west corner
+
+
+def _west_run_modules(cfg: SceneConfig) -> int:
+    """How many cabinet modules a west run holds (at least 3 in the smallest kitchen)."""
+    a, c = _west_run_span(cfg)
+    return max(0, int((c - a + 1e-9) // _MODULE_W))
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """What kind of room to generate and how busy it is."""
@@ -64,10 +76,16 @@ class SceneConfig:
     opposite_run: bool = setting(
         False, "Kitchen only: a second run of identical cabinets on the opposite wall (perceptual aliasing)."
     )
+    west_run: bool = setting(
+        False, "Kitchen only: base and wall cabinets along the west wall instead of the window (U shape)."
+    )
     element_density: float = setting(
         1.0, "Scales small elements: drawers vs doors, buttons per panel, second handles, outlets (0.25-3)."
     )
     knob_fraction: float = setting(0.3, "Probability that a cabinet uses knobs instead of bar handles (0-1).")
+    bank_drawers: int = setting(
+        3, "Drawers stacked in a drawer-bank base module of a kitchen run (2-8; 3 = a usual kitchen)."
+    )
     clutter: float = setting(0.5, "Density of non-functional small objects on counters and tables (0-1).")
     texture_poor_walls: bool = setting(
         False, "Plain, nearly uniform walls, no tiled backsplash (degraded texture)."
@@ -105,6 +123,7 @@ class SceneConfig:
             )
         check_range("element_density", self.element_density, lo=0.25, hi=3.0)
         check_range("knob_fraction", self.knob_fraction, lo=0.0, hi=1.0)
+        check_range("bank_drawers", self.bank_drawers, lo=2, hi=8)
         check_range("clutter", self.clutter, lo=0.0, hi=1.0)
         check_range("pictures", self.pictures, lo=0, hi=20)
 
@@ -403,8 +422,10 @@ def _base_module(
     carcass = b.box(f, (x0, 0.0, 0.0), (x0 + width, depth, height), style.carcass)
     plinth = b.box(f, (x0 + 0.01, depth - 0.06, 0.0), (x0 + width - 0.01, depth, 0.08), style.carcass)
     cab = b.node("cabinet", Role.O, [carcass, plinth])
-    if style.variant == 0:
+    if style.variant == 0 and b.cfg.bank_drawers == 3:
         layout = [("drawer", 0.36), ("drawer", 0.33), ("drawer", 0.31)]
+    elif style.variant == 0:
+        layout = [("drawer", 1.0)] * b.cfg.bank_drawers
     elif style.variant == 1:
         layout = [("door", 0.78), ("drawer", 0.22)]
     else:
@@ -1021,7 +1042,12 @@ def _layout_kitchen(b: _Builder) -> int:
         lamp = _lamp_pendant(b, lx / 2, ly - 0.75)
         b.eye_band["north"].append((lx / 2 - 0.7, lx / 2 + 0.7))
     _room_door(b, "east", (ly - 0.86) / 2, lamp)
-    _window(b, "west", (ly - 1.0) / 2, 1.0)
+    if cfg.west_run:
+        _counter_run(
+            b, "west", _west_run_span(cfg)[0], ["cab"] * _west_run_modules(cfg), "kitchen", True, None
+        )
+    else:
+        _window(b, "west", (ly - 1.0) / 2, 1.0)
     _hang_pictures(b, cfg.pictures)
     _scatter_clutter(b, 8)
     return lamp

@@ -1,4 +1,5 @@
-"""Ready-made synthetic worlds: the kitchen demo, a repetitive kitchen, one per scene type, and a tiny one."""
+"""Ready-made synthetic worlds: the kitchen demo, a repetitive kitchen, a dense kitchen, one per scene type,
+and a tiny one."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ __all__ = [
     "SyntheticConfig",
     "bathroom",
     "bedroom",
+    "dense",
     "kitchen",
     "livingroom",
     "preset",
@@ -66,6 +68,34 @@ def repetitive() -> SyntheticConfig:
         trajectory=TrajectoryConfig(num_frames=700, revisits=3, revisit_view=RevisitView.DIFFERENT),
         render=RenderConfig(),
         seed=1,
+    )
+
+
+def dense() -> SyntheticConfig:
+    """A 7.2 × 4.6 m U-shaped kitchen lined with drawer banks, 320×240, 300 frames: many nodes per view.
+
+    The south, north and west walls carry base cabinets under wall cabinets; most base modules are
+    banks of eight drawers, each with two bar handles (some modules use knobs); the appliances carry
+    their full button and knob panels. From 1.8 m, held a little higher than usual so that the lowest
+    drawers stay in view, the camera sees three to four base modules and the wall cabinets above them
+    at a time. About 700 ground-truth nodes; docs/synthetic-world.md has the
+    measured detections per frame.
+    """
+    return SyntheticConfig(
+        scene=SceneConfig(
+            scene_type=SceneType.KITCHEN,
+            room_size_m=(7.2, 4.6, 2.6),
+            opposite_run=True,
+            west_run=True,
+            element_density=3.0,
+            bank_drawers=8,
+            knob_fraction=0.15,
+        ),
+        trajectory=TrajectoryConfig(
+            num_frames=300, revisits=2, view_distance_m=1.8, camera_height_offset_m=0.5
+        ),
+        render=RenderConfig(width=320, height=240),
+        seed=0,
     )
 
 
@@ -119,6 +149,7 @@ def tiny() -> SyntheticConfig:
 PRESETS: dict[str, Callable[[], SyntheticConfig]] = {
     "kitchen": kitchen,
     "repetitive": repetitive,
+    "dense": dense,
     "bathroom": bathroom,
     "livingroom": livingroom,
     "bedroom": bedroom,

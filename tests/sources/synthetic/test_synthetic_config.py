@@ -43,6 +43,8 @@ def test_string_scene_type_is_coerced() -> None:
         ({"knob_fraction": 1.5}, "knob_fraction"),
         ({"clutter": 2.0}, "clutter"),
         ({"pictures": -2}, "pictures"),
+        ({"bank_drawers": 1}, "bank_drawers"),
+        ({"bank_drawers": 9}, "bank_drawers"),
     ],
 )
 def test_impossible_scene_configs(kwargs: dict, key: str) -> None:
@@ -111,6 +113,14 @@ def test_repetitive_preset_is_repetitive() -> None:
     assert cfg.scene.identical_cabinets and cfg.scene.opposite_run and cfg.scene.texture_poor_walls
     assert cfg.trajectory.revisit_view is RevisitView.DIFFERENT
     assert cfg.trajectory.revisits >= 1
+
+
+def test_dense_preset_is_a_dense_kitchen() -> None:
+    """Drawer banks on three walls, a small image and a short run (a recording takes seconds, not minutes)."""
+    cfg = preset("dense")
+    assert cfg.scene.scene_type is SceneType.KITCHEN
+    assert cfg.scene.opposite_run and cfg.scene.west_run and cfg.scene.bank_drawers >= 6
+    assert (cfg.render.width, cfg.render.height, cfg.trajectory.num_frames) == (320, 240, 300)
 
 
 def test_unknown_preset_lists_the_known_ones() -> None:

@@ -9,7 +9,15 @@ from fslam.sources.synthetic import PRESETS, SyntheticSequence, generate_scene, 
 from fslam.sources.synthetic.render import Renderer
 
 #: Frames checked per preset: every k-th frame (visible in a subset implies visible in some frame).
-STRIDE = {"kitchen": 10, "repetitive": 10, "bathroom": 8, "livingroom": 8, "bedroom": 8, "tiny": 1}
+STRIDE = {
+    "kitchen": 10,
+    "repetitive": 10,
+    "dense": 5,
+    "bathroom": 8,
+    "livingroom": 8,
+    "bedroom": 8,
+    "tiny": 1,
+}
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
@@ -66,3 +74,26 @@ def test_frame_index_out_of_range_is_a_clear_error() -> None:
     seq = SyntheticSequence(preset("tiny"))
     with pytest.raises(SyntheticError, match="frame 24 is out of range"):
         seq.frame(24)
+
+
+def test_dense_preset_has_hundreds_of_nodes_and_long_drawer_banks() -> None:
+    """≥ 300 GT nodes; drawer banks of bank_drawers drawers, wide drawers with two handles; the west run."""
+    cfg = preset("dense")
+    scene = generate_scene(cfg.scene, cfg.seed)
+    assert len(scene.nodes) >= 300
+    by_parent: dict[int, list[int]] = {}
+    for n in scene.nodes:
+        if n.parent_id is not None:
+            by_parent.setdefault(n.parent_id, []).append(n.node_id)
+    banks = [
+        c
+        for c in scene.nodes
+        if c.label == "cabinet"
+        and sum(scene.node(k).label == "drawer" for k in by_parent.get(c.node_id, ()))
+        == cfg.scene.bank_drawers
+    ]
+    assert len(banks) >= 12
+    drawers = [k for c in banks for k in by_parent[c.node_id]]
+    assert sum(len(by_parent.get(k, ())) == 2 for k in drawers) >= len(drawers) // 2
+    west = [c for c in scene.nodes if c.label == "cabinet" and c.box_max_m[0] <= 0.7]
+    assert len(west) >= 4 and not any(n.label == "window" for n in scene.nodes)

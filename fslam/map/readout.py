@@ -1,0 +1,205 @@
+"""Readout of the persistent graph: snapshots, the O-U collapse for evaluation, keyframe signatures.
+
+Snapshots keep the internal O-C-U hierarchy (each C-U edge carries the text of the U → O relation it
+collapses to, :meth:`fslam.graph.model.FunctionalGraph.collapse_ocu`) and every node's geometry in its
+anchor keyframe, plus the world geometry under the poses of the snapshot's frame; evaluation and export
+rebuild world geometry from the latest optimised anchor poses (``fslam.eval.log_eval``). The signature of a keyframe is the
+functional place signature and its graphlets (mapper.md §13.1–13.2), consumed by the loop stage.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fslam.map.graph import PersistentEdge
+from fslam.map.nodes import NodeTrack
+from fslam.map.state import MapState
+from fslam.msgs import (
+    EdgeType,
+    GeomSource,
+    GraphSnapshot,
+    KeyframeSignature,
+    Role,
+    SignatureEdge,
+    SnapshotEdge,
+    SnapshotNode,
+)
+
+__all__ = ["graphlets", "keyframe_signature", "node_geom_source", "snapshot"]
+
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+def node_geom_source(state: MapState, node: NodeTrack) -> GeomSource:
+    """The node's geometry source under the current poses and the config's assoc-ready rule."""
+    a = state.cfg.anchor
+    ready = node.candidate_assoc_ready(
+        min_obs=a.assoc_ready_obs, min_points=a.assoc_ready_points, min_view=a.assoc_ready_view
+    )
+    return node.geom_source(state.poses, assoc_ready=ready)
+
+
+def _t3(v: np.ndarray | None) -> tuple[float, float, float]:
+    if v is None:
+        return _NAN3
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _snapshot_node(state: MapState, node: NodeTrack) -> SnapshotNode:
+    source = node_geom_source(state, node)
+    anchored = node.stable and node.anchor is not None and node.anchor.kf_id in state.poses
+    g = node.anchor if anchored else None
+    box = node.world_box(state.poses, source)
+    centroid = node.predict_centroid_world(state.poses, source)
+    return SnapshotNode(
+        node.node_id,
+        node.label,
+        node.role,
+        g.kf_id if g is not None else -1,
+        source,
+        _t3(g.centroid if g is not None else None),
+        _t3(g.box_min if g is not None else None),
+        _t3(g.box_max if g is not None else None),
+        _t3(centroid),
+        _t3(box[0] if box is not None else None),
+        _t3(box[1] if box is not None else None),
+        node.obs_count,
+        node.stable,
+        node.first_seen_frame,
+        node.last_seen_frame,
+    )
+
+
+def _collapsed_text(state: MapState, e: PersistentEdge) -> str:
+    if e.edge_type is not EdgeType.CU:
+        return ""
+    oc = state.edges.local.get(e.dst)
+    if oc is None or oc.edge_type is not EdgeType.OC:
+        return ""
+    unit, obj = state.nodes.get(e.src), state.nodes.get(oc.dst)
+    if unit is None or obj is None:
+        return ""
+    return state.relation_text(EdgeType.OU.value, unit.label, obj.label) or e.relation_text
+
+
+def snapshot(state: MapState, frame: int, stamp_ns: int, kf_id: int, *, final: bool) -> GraphSnapshot:
+    """The whole graph now: every node (unpromoted ones included, as the reference exports them) and edge."""
+    nodes = tuple(_snapshot_node(state, n) for n in state.sorted_nodes())
+    edges = tuple(
+        SnapshotEdge(
+            e.edge_id,
+            e.src,
+            e.dst,
+            e.edge_type,
+            e.status,
+            e.retention,
+            float(e.evidence_score),
+            float(e.margin),
+            e.relation_text,
+            e.committed_kf,
+            e.first_seen_frame,
+            e.last_seen_frame,
+            _collapsed_text(state, e),
+        )
+        for e in state.edges.edges()
+    )
+    return GraphSnapshot(frame, stamp_ns, kf_id, final, nodes, edges)
+
+
+def graphlets(
+    ids: list[str], centroids: np.ndarray, eligible: list[int], max_graphlets: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each eligible node with its 2 nearest eligible neighbours (ties by id), de-duplicated (§13.2).
+
+    Returns:
+        ``(triples, shapes)``: G×3 int32 indices into ``ids`` and G×3 float64 sorted side lengths
+        divided by the perimeter.
+    """
+    triples: list[tuple[int, int, int]] = []
+    shapes: list[tuple[float, float, float]] = []
+    if len(eligible) < 3 or max_graphlets <= 0:
+        return np.zeros((0, 3), np.int32), np.zeros((0, 3), np.float64)
+    order = sorted(eligible, key=lambda i: ids[i])
+    seen: set[frozenset[int]] = set()
+    P = centroids[order]
+    for a_pos, a in enumerate(order):
+        d = np.linalg.norm(P - P[a_pos], axis=1)
+        cand = sorted((float(d[j]), ids[order[j]], order[j]) for j in range(len(order)) if j != a_pos)
+        tri = frozenset((a, cand[0][2], cand[1][2]))
+        if tri in seen:
+            continue
+        seen.add(tri)
+        i, j, k = sorted(tri, key=lambda x: ids[x])
+        sides = sorted(
+            (
+                float(np.linalg.norm(centroids[i] - centroids[j])),
+                float(np.linalg.norm(centroids[j] - centroids[k])),
+                float(np.linalg.norm(centroids[i] - centroids[k])),
+            )
+        )
+        per = sum(sides) + 1e-9
+        triples.append((i, j, k))
+        shapes.append((sides[0] / per, sides[1] / per, sides[2] / per))
+        if len(triples) >= max_graphlets:
+            break
+    return np.array(triples, np.int32).reshape(-1, 3), np.array(shapes, np.float64).reshape(-1, 3)
+
+
+def keyframe_signature(
+    state: MapState, frame: int, stamp_ns: int, kf_id: int, visible: list[str]
+) -> KeyframeSignature:
+    """The functional place signature of a keyframe from the nodes matched in its frame (§13.1–13.2).
+
+    As the reference: every matched node is visible (no stability filter), centroids are the tracking-time
+    world EMAs, functional edges are child → parent from the hierarchy among visible nodes, and U nodes
+    are graphlet-eligible only when they are connected.
+    """
+    vis = sorted({v for v in visible if v in state.nodes})
+    nodes = [state.nodes[v] for v in vis]
+    index = {v: i for i, v in enumerate(vis)}
+    cent = np.array(
+        [n.centroid_world_est if n.centroid_world_est is not None else _NAN3 for n in nodes], np.float64
+    ).reshape(-1, 3)
+    h = state.edges.hierarchy()
+    full = [c for c in h.chains_uco if all(x in index for x in c)]
+    edges: list[SignatureEdge] = []
+    seen: set[tuple[int, int]] = set()
+
+    def add(child: str, parent: str, kind: EdgeType) -> None:
+        key = (index[child], index[parent])
+        if key not in seen:
+            seen.add(key)
+            edges.append(SignatureEdge(key[0], key[1], kind))
+
+    chains = full or [c for c in h.chains_uco if sum(x in index for x in c) >= 2]
+    connected_u: set[str] = set()
+    for u, c, o in chains:
+        if u in index and c in index:
+            add(u, c, EdgeType.CU)
+            connected_u.add(u)
+        if c in index and o in index:
+            add(c, o, EdgeType.OC)
+    for u, o in h.direct_uo:
+        if u in index and o in index:
+            add(u, o, EdgeType.OU)
+            connected_u.add(u)
+    eligible = [
+        i
+        for i, n in enumerate(nodes)
+        if np.all(np.isfinite(cent[i])) and (n.role is not Role.U or n.node_id in connected_u)
+    ]
+    tri, shapes = graphlets(vis, cent, eligible, state.cfg.graphlet_max)
+    return KeyframeSignature(
+        frame,
+        stamp_ns,
+        kf_id,
+        tuple(vis),
+        tuple(n.label for n in nodes),
+        tuple(n.role for n in nodes),
+        cent,
+        tuple(edges),
+        tri,
+        shapes,
+    )

@@ -1,0 +1,178 @@
+"""The mapper's explicit state, the per-frame input it consumes, and the decision records it emits.
+
+Every algorithm module of :mod:`fslam.map` is a set of functions over a :class:`MapState` and a
+:class:`FrameInput`; they write what a person might question into the :class:`FrameRecords` of the
+frame, which the stage turns into log messages.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fslam.map.config import MapConfig
+from fslam.map.graph import EdgeStore
+from fslam.map.nodes import FrameObs, KeyframePoses, NodeTrack
+from fslam.map.posterior import LocalParentPosterior, RemotePairPosterior
+from fslam.msgs import (
+    AssociationBlock,
+    AssociationRecord,
+    CameraIntrinsics,
+    EdgeEvent,
+    LocalPosteriorUpdate,
+    NodeEvent,
+    OcuChain,
+    RelationEvidence,
+    RemoteEvidence,
+    RemotePosteriorUpdate,
+)
+
+__all__ = ["BacklogEntry", "FrameInput", "FrameRecords", "MapState", "RemoteTemplate"]
+
+
+@dataclass
+class FrameInput:
+    """What the mapper sees for one frame.
+
+    Attributes:
+        frame: Frame index.
+        stamp_ns: Source stamp.
+        kf_id: Reference keyframe of the frame.
+        new_kf_id: Keyframe the frame became (-1 when it is not a keyframe).
+        T_world_cam: The frame's world pose under the current keyframe poses (or tracking-time poses
+            when node stabilisation is off).
+        camera: Intrinsics.
+        observations: N_t with world geometry, in detection order.
+        evidence: B_t.
+        chains: O-C-U chains of the frame.
+        remote: Remote 2D evidence.
+        frame_result: The parsed LLM ``frame_result`` (present, remote candidates, atlas).
+        scene_locked: The scene is locked.
+    """
+
+    frame: int
+    stamp_ns: int
+    kf_id: int
+    new_kf_id: int
+    T_world_cam: np.ndarray
+    camera: CameraIntrinsics
+    observations: list[FrameObs]
+    evidence: tuple[RelationEvidence, ...]
+    chains: tuple[OcuChain, ...]
+    remote: tuple[RemoteEvidence, ...]
+    frame_result: dict[str, Any]
+    scene_locked: bool
+
+    def by_det(self) -> dict[int, FrameObs]:
+        """Observations by detection id."""
+        return {int(o.obs.det_id): o for o in self.observations}  # type: ignore[attr-defined]
+
+
+@dataclass
+class BacklogEntry:
+    """Unresolved 2D remote evidence (mapper.md §9.4)."""
+
+    frame: int
+    relation_key: str
+    relation_text: str
+    src_label: str
+    dst_label: str
+    src_node: str
+    dst_node: str
+    confidence: float
+    from_det: int = -1
+    to_det: int = -1
+
+
+@dataclass
+class RemoteTemplate:
+    """A scene-level remote relation template (mapper.md §9.5)."""
+
+    key: str
+    src_label: str
+    dst_label: str
+    relation_text: str
+    support: int
+    last_seen_frame: int
+    min_m: float
+    max_m: float
+
+
+@dataclass
+class FrameRecords:
+    """Decisions of one frame, turned into log messages by the stage."""
+
+    assoc_blocks: list[AssociationBlock] = field(default_factory=list)
+    assoc_records: list[AssociationRecord] = field(default_factory=list)
+    node_events: list[NodeEvent] = field(default_factory=list)
+    edge_events: list[EdgeEvent] = field(default_factory=list)
+    local_updates: list[LocalPosteriorUpdate] = field(default_factory=list)
+    remote_updates: list[RemotePosteriorUpdate] = field(default_factory=list)
+    backlog_resolved: list[str] = field(default_factory=list)
+    backlog_expired: int = 0
+
+
+@dataclass
+class MapState:
+    """Everything the mapper knows.
+
+    Attributes:
+        cfg: The map config.
+        nodes: Persistent nodes by id.
+        poses: Keyframe poses (tracking-time and latest).
+        edges: The persistent edge store.
+        local_posteriors: Parent posterior per child node id.
+        remote_posteriors: Pair posterior per relation key.
+        competition: Child-competition counts per unordered node pair (the ledger, §5.7).
+        parent_competition: Parent-competition counts per unordered node pair.
+        backlog: Unresolved 2D remote evidence, per relation key.
+        templates: Remote templates by key.
+        relation_texts: (edge type, child label, parent label) → counts of relation texts.
+        recent_obs: Ring of the last frames' (frame, {det_id: node_id}).
+        frame_matches: This frame's det_id → node id.
+        n_keyframes_committed: Keyframes committed so far.
+        last_frame: Last frame processed.
+        scene_locked: The scene lock was seen.
+        assoc_index: Association's node-geometry index (a cache owned by :mod:`fslam.map.association`;
+            it never changes a decision).
+    """
+
+    cfg: MapConfig
+    nodes: dict[str, NodeTrack] = field(default_factory=dict)
+    poses: KeyframePoses = field(default_factory=KeyframePoses)
+    edges: EdgeStore = field(default_factory=EdgeStore)
+    local_posteriors: dict[str, LocalParentPosterior] = field(default_factory=dict)
+    remote_posteriors: dict[str, RemotePairPosterior] = field(default_factory=dict)
+    competition: dict[tuple[str, str], int] = field(default_factory=dict)
+    parent_competition: dict[tuple[str, str], int] = field(default_factory=dict)
+    backlog: dict[str, list[BacklogEntry]] = field(default_factory=dict)
+    templates: dict[str, RemoteTemplate] = field(default_factory=dict)
+    relation_texts: dict[tuple[str, str, str], dict[str, int]] = field(default_factory=dict)
+    recent_obs: deque[tuple[int, dict[int, str]]] = field(default_factory=deque)
+    frame_matches: dict[int, str] = field(default_factory=dict)
+    n_keyframes_committed: int = 0
+    last_frame: int = -1
+    scene_locked: bool = False
+    assoc_index: Any = None
+
+    def sorted_nodes(self) -> list[NodeTrack]:
+        """Nodes in id order (every iteration over nodes uses this order, for determinism)."""
+        return [self.nodes[k] for k in sorted(self.nodes)]
+
+    def note_competition(self, a: str, b: str, *, parent: bool = False) -> None:
+        """Count one competition between two nodes."""
+        if a == b:
+            return
+        key = (a, b) if a < b else (b, a)
+        table = self.parent_competition if parent else self.competition
+        table[key] = table.get(key, 0) + 1
+
+    def relation_text(self, edge_type: str, child_label: str, parent_label: str) -> str:
+        """The most frequent relation text for a label pair (ties broken lexically), or ''."""
+        counts = self.relation_texts.get((edge_type, child_label, parent_label))
+        if not counts:
+            return ""
+        return sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))[0][0]
