@@ -12,10 +12,11 @@ OpenCV thread), after part 1 so that nothing runs beside it, on a recording of t
 
 * lift and map time per frame (median / p95) from the ``/lift/timing`` and ``/map/timing`` channels of a
   replay from ``lift``, and the lift alone as a micro-benchmark (:func:`fslam.lift.bench.time_lift_log`);
-* map time per frame against the size of the map (:func:`map_scaling`): the dense log's first frames
-  are mapped up to a few hundred nodes, copies of the whole run's final map are added far away (tiles on a
-  grid, each copy with its own keyframes, nodes and edges) up to ~300 / 3,000 / 30,000 nodes, and the
-  next frames are mapped; ``update_frame`` + ``commit_keyframe`` and the whole mapper step are timed;
+* map time per frame against the size of the map (:func:`map_scaling`): the dense run's map at 60 % of
+  the run is cut down to the few hundred nodes around the camera, copies of the whole run's final map are
+  added far away (tiles on a grid, each copy with its own keyframes, nodes and edges) up to ~300 / 3,000 /
+  30,000 nodes, and the next frames are mapped; ``update_frame`` + ``commit_keyframe`` and the whole
+  mapper step are timed;
 * a mapper-only replay (``--from map``) of the dense log in frames/s, reading and writing included.
 """
 
@@ -73,8 +74,8 @@ class SpeedConfig:
         recorder: The recording preset of the speed runs.
         record_sets: ``--set`` overrides of its recording (the seed, a frame limit).
         scaling_nodes: Map sizes of the scaling benchmark.
-        scaling_local_nodes: Map the log's first frames until the map has about this many nodes (at
-            most the smallest size), then add copies.
+        scaling_local_nodes: Nodes of the mid-run map kept around the camera (at most the size), before
+            the copies are added.
         scaling_warmup: Frames mapped untimed after the copies are added (the geometry index fills).
         scaling_frames: Frames timed per size.
         scaling_budget_s: Stop timing a size after this many seconds (at least one frame is timed).
@@ -107,7 +108,6 @@ class SpeedConfig:
 #: ``--quick``: the first 80 frames of the dense run, two map sizes, single passes.
 QUICK_SPEED = SpeedConfig(
     record_sets=("run.seed=0", "source.seed=0", "run.max_frames=80"),
-    scaling_local_nodes=150,
     scaling_nodes=(300, 3000),
     scaling_frames=8,
     scaling_budget_s=20.0,
@@ -343,8 +343,64 @@ def _moved_geom(g: Any, t: int) -> Any:
     )
 
 
+def _time_frames(
+    m: Any, inp: _MapInputs, frames: Sequence[tuple[int, int]], cfg: SpeedConfig
+) -> tuple[list[float], list[float], list[int], bool]:
+    """Map ``frames`` with ``m``, timing each: (update+commit ms, step ms, observations, timed out)."""
+    from fslam.map import mapper as mapper_mod
+
+    upd, step, n_obs = [], [], []
+    t_start = time.perf_counter()
+    try:
+        for f, s in frames:
+            sink: dict[str, float] = {}
+            with (
+                _timed(mapper_mod, ("update_frame", "commit_keyframe"), sink),
+                _deadline(cfg.scaling_frame_timeout_s),
+            ):
+                t0 = time.perf_counter()
+                _step(m, inp, f, s)
+                step.append(1e3 * (time.perf_counter() - t0))
+            upd.append(1e3 * sum(sink.values()))
+            obs = inp.observations.get(f)
+            n_obs.append(len(obs.observations) if obs is not None else 0)
+            if time.perf_counter() - t_start > cfg.scaling_budget_s:
+                break
+    except _FrameTimeoutError:
+        return upd, step, n_obs, True
+    return upd, step, n_obs, False
+
+
+def _keep_nearest(m: Any, frame: int, inp: _MapInputs, n_keep: int) -> None:
+    """Delete every node of ``m`` but the ``n_keep`` nearest to the camera of ``frame`` (world estimates)."""
+    from fslam.map.consolidation import delete_node
+    from fslam.map.state import FrameRecords
+
+    st = m.state
+    if len(st.nodes) <= n_keep:
+        return
+    cam = np.asarray(inp.track[frame].T_world_cam, dtype=np.float64)[:3, 3]
+
+    def dist(nid: str) -> float:
+        c = st.nodes[nid].centroid_world_est
+        return float("inf") if c is None else float(np.linalg.norm(np.asarray(c) - cam))
+
+    ranked = sorted(st.nodes, key=lambda nid: (dist(nid), nid))
+    rec = FrameRecords()
+    for nid in ranked[n_keep:]:
+        delete_node(st, nid, frame, "bench: outside the kept neighbourhood", rec)
+    st.assoc_index = None  # a cache; association rebuilds it
+
+
 def map_scaling(path: Path, cfg: SpeedConfig, *, say: Callable[[str], None] = _quiet) -> dict[str, Any]:
-    """Map time per frame against the number of nodes (the fixture is described in the module docstring).
+    """Map time per frame against the number of nodes.
+
+    The log's frames are mapped once (the *run itself*: its frames ``F+1 …`` are timed as they come, as a
+    reference, with ``F`` at 60 % of the run); the map after frame ``F`` is kept. For each size, that
+    mid-run map (templates, posteriors and edges included) keeps only its ``scaling_local_nodes`` nodes
+    nearest to the camera (the others deleted with :func:`fslam.map.consolidation.delete_node`), copies
+    of the whole run's final map are added far away until the map has the size (:func:`_add_copies`),
+    then after ``scaling_warmup`` untimed frames the same frames ``F+1 …`` are timed.
 
     Args:
         path: A log with the map stage's inputs (the dense preset).
@@ -352,65 +408,67 @@ def map_scaling(path: Path, cfg: SpeedConfig, *, say: Callable[[str], None] = _q
         say: Progress lines.
 
     Returns:
-        ``template_nodes`` (nodes of the whole run's map, the copied unit), ``local_frames`` (frames mapped
-        before the copies), and per size: nodes before and after the timed frames, copies, observations
-        per timed frame, ``update_commit`` and ``step`` statistics (ms), and the growth factor of their
-        medians from the smallest size.
+        ``template_nodes`` (nodes of the whole run's final map, the copied unit), ``local_frame`` (``F``),
+        ``run`` (the run itself over the timed frames), and per size: nodes before and after the timed
+        frames, copies, edges, observations per timed frame, ``update_commit`` and ``step`` statistics
+        (ms), whether a frame timed out, and the growth factor of the medians from the smallest size.
     """
-    from fslam.map import mapper as mapper_mod
     from fslam.map.mapper import Mapper
 
     inp = _map_inputs(path)
     frames = inp.frames
-    full = Mapper(inp.config)
-    local_frames = len(frames)
-    for k, (f, s) in enumerate(frames):
-        _step(full, inp, f, s)
-        if local_frames == len(frames) and len(full.state.nodes) >= min(
-            cfg.scaling_local_nodes, min(cfg.scaling_nodes)
-        ):
-            local_frames = k
-    full.finish(frames[-1][0] + 1, frames[-1][1])
-    local_frames = max(1, min(local_frames, len(frames) - cfg.scaling_warmup - cfg.scaling_frames))
-    template = _frozen_template(full.state)
-    say(f"scaling: template map of {len(template[0])} nodes; {local_frames} frames mapped before the copies")
-    n_timed = len(frames) - local_frames - cfg.scaling_warmup
-    if n_timed < 1:
+    n_after = cfg.scaling_warmup + cfg.scaling_frames
+    if len(frames) < n_after + 2:
         raise BenchError(f"{path}: too few frames for the scaling benchmark ({len(frames)})")
+    split = min(int(0.6 * len(frames)), len(frames) - n_after)
+    full = Mapper(inp.config)
+    for f, s in frames[:split]:
+        _step(full, inp, f, s)
+    mid = copy.deepcopy(full)
+    mid_nodes = len(full.state.nodes)
+    for f, s in frames[split : split + cfg.scaling_warmup]:
+        _step(full, inp, f, s)
+    timed = frames[split + cfg.scaling_warmup :][: cfg.scaling_frames]
+    run_nodes = len(full.state.nodes)
+    upd, step, n_obs, _late = _time_frames(
+        full, inp, timed, dataclasses.replace(cfg, scaling_frame_timeout_s=0)
+    )
+    run_row = {
+        "nodes": run_nodes,
+        "observations_mean": float(np.mean(n_obs)) if n_obs else None,
+        "update_commit": _stats(upd),
+        "step": _stats(step),
+    }
+    for f, s in frames[split + n_after :]:
+        _step(full, inp, f, s)
+    full.finish(frames[-1][0] + 1, frames[-1][1])
+    template = _frozen_template(full.state)
+    say(
+        f"scaling: frame {frames[split - 1][0]} ({mid_nodes} nodes) is the base; template map of "
+        f"{len(template[0])} nodes"
+    )
     rows = []
     for size in cfg.scaling_nodes:
-        m = Mapper(inp.config)
-        for f, s in frames[:local_frames]:
-            _step(m, inp, f, s)
+        m = copy.deepcopy(mid)
+        _keep_nearest(m, frames[split - 1][0], inp, min(cfg.scaling_local_nodes, size))
+        local = len(m.state.nodes)
         copies = _add_copies(m.state, template, size, cfg.scaling_spacing_m)
         before = len(m.state.nodes)
         edges = len(m.state.edges.local) + len(m.state.edges.remote)
-        upd, step, n_obs = [], [], []
         timed_out = False
-        t_start = time.perf_counter()
         try:
-            for f, s in frames[local_frames : local_frames + cfg.scaling_warmup]:
+            for f, s in frames[split : split + cfg.scaling_warmup]:
                 with _deadline(cfg.scaling_frame_timeout_s):
                     _step(m, inp, f, s)
-            for f, s in frames[local_frames + cfg.scaling_warmup :][: cfg.scaling_frames]:
-                sink: dict[str, float] = {}
-                with (
-                    _timed(mapper_mod, ("update_frame", "commit_keyframe"), sink),
-                    _deadline(cfg.scaling_frame_timeout_s),
-                ):
-                    t0 = time.perf_counter()
-                    _step(m, inp, f, s)
-                    step.append(1e3 * (time.perf_counter() - t0))
-                upd.append(1e3 * sum(sink.values()))
-                obs = inp.observations.get(f)
-                n_obs.append(len(obs.observations) if obs is not None else 0)
-                if time.perf_counter() - t_start > cfg.scaling_budget_s:
-                    break
         except _FrameTimeoutError:
             timed_out = True
+            upd, step, n_obs = [], [], []
+        if not timed_out:
+            upd, step, n_obs, timed_out = _time_frames(m, inp, timed, cfg)
         rows.append(
             {
                 "target_nodes": size,
+                "local_nodes": local,
                 "nodes": before,
                 "nodes_after": len(m.state.nodes),
                 "copies": copies,
@@ -429,6 +487,7 @@ def map_scaling(path: Path, cfg: SpeedConfig, *, say: Callable[[str], None] = _q
             + (f"update+commit median {med:.1f} ms over {len(upd)} frames" if med is not None else "no frame")
             + (f"; a frame took over {cfg.scaling_frame_timeout_s:g} s" if timed_out else "")
         )
+        del m
     base = rows[0]
     for r in rows:
         for what in ("update_commit", "step"):
@@ -438,8 +497,10 @@ def map_scaling(path: Path, cfg: SpeedConfig, *, say: Callable[[str], None] = _q
             r[f"{what}_growth"] = x / b if b and x is not None else None
     return {
         "template_nodes": len(template[0]),
-        "local_frames": local_frames,
+        "local_frame": frames[split - 1][0],
+        "local_frame_nodes": mid_nodes,
         "frames": len(frames),
+        "run": run_row,
         "sizes": rows,
     }
 
@@ -721,18 +782,26 @@ def _stages_md(st: Mapping[str, Any], lm: Mapping[str, Any]) -> list[str]:
 def _scaling_md(sc: Mapping[str, Any], cfg: SpeedConfig) -> list[str]:
     if "error" in sc:
         return _failed(sc)
+    run = sc["run"]
     L = [
-        f"The `{cfg.recorder}` run's first {sc['local_frames']} frames are mapped; then copies of the whole run's final "
-        f"map ({sc['template_nodes']} nodes with their edges and keyframes) are added on a grid of tiles away "
-        f"from the scene, {cfg.scaling_spacing_m:g} m apart beyond its extent, up to the size; after "
-        f"{cfg.scaling_warmup} untimed frame(s), up to {cfg.scaling_frames} frames are timed within "
-        f"{cfg.scaling_budget_s:g} s (the same frames at every size). `update_frame + commit_keyframe` is the "
-        "time in those two functions of `fslam.map.mapper`; `step` is the whole mapper step (pose updates, "
-        "snapshot and signature on keyframes included).",
+        f"The `{cfg.recorder}` run is mapped up to frame {sc['local_frame']} ({sc['local_frame_nodes']} nodes, "
+        f"60 % of the run). For each size, that map keeps at most its {cfg.scaling_local_nodes} nodes nearest to the "
+        "camera (the others deleted, with their edges and posteriors), and copies of the whole run's final map "
+        f"({sc['template_nodes']} nodes with their edges and keyframes, each copy with its own keyframe and "
+        f"node ids) are added on a grid of tiles {cfg.scaling_spacing_m:g} m apart beyond the scene's extent "
+        f"until the map has the size; after {cfg.scaling_warmup} untimed frame(s), up to {cfg.scaling_frames} "
+        f"frames are timed within {cfg.scaling_budget_s:g} s, the same frames at every size. "
+        "`update_frame + commit_keyframe` is the time in those two functions of `fslam.map.mapper`; `step` is "
+        "the whole mapper step (pose updates, snapshot and signature on keyframes included). The first row is "
+        "the run itself over the same frames, with its whole map.",
         "",
-        "| nodes | copies | edges | timed frames | observations / frame | update + commit median ms | p95 ms "
-        "| growth | step median ms | p95 ms | growth |",
+        "| nodes | local + copies | edges | timed frames | observations / frame | update + commit median ms "
+        "| p95 ms | growth | step median ms | p95 ms | growth |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
+        f"| {run['nodes']:,} (the run itself) | – | – | {run['update_commit']['n']} | "
+        f"{_ms(run['observations_mean'])} | {_ms(run['update_commit']['median_ms'])} | "
+        f"{_ms(run['update_commit']['p95_ms'])} | – | {_ms(run['step']['median_ms'])} | "
+        f"{_ms(run['step']['p95_ms'])} | – |",
     ]
     for r in sc["sizes"]:
         u, s = r["update_commit"], r["step"]
@@ -751,7 +820,7 @@ def _scaling_md(sc: Mapping[str, Any], cfg: SpeedConfig) -> list[str]:
             else f"{r['observations_mean']:.1f} (min {r['observations_min']})"
         )
         L.append(
-            f"| {r['nodes']:,} | {r['copies']} | {r['edges']:,} | {u['n']}"
+            f"| {r['nodes']:,} | {r['local_nodes']} + {r['copies']} | {r['edges']:,} | {u['n']}"
             f"{' (then a frame timed out)' if late else ''} | {obs} | {t(u['median_ms'])} | {t(u['p95_ms'])} | "
             f"{g(r['update_commit_growth'])} | {t(s['median_ms'])} | {t(s['p95_ms'])} | {g(r['step_growth'])} |"
         )
