@@ -24,6 +24,7 @@ from typing import cast
 import numpy as np
 
 from fslam.map.config import EvidenceMode, LocalConfig
+from fslam.map.consolidation import node_quality
 from fslam.map.graph import PersistentEdge
 from fslam.map.nodes import FrameObs, NodeTrack
 from fslam.map.posterior import LocalParentPosterior, PosteriorCore
@@ -34,7 +35,6 @@ from fslam.msgs import (
     EdgeRetention,
     EdgeStatus,
     EdgeType,
-    GeomSource,
     LocalPosteriorUpdate,
     NodeObservation,
     RelationEvidence,
@@ -45,7 +45,6 @@ __all__ = [
     "PREFER_CARRIER",
     "PairEvidence",
     "commit_local_edges",
-    "node_quality",
     "prune_tentative",
     "refresh_tentative_local_edges",
     "rehydrate_oc_edges",
@@ -65,18 +64,8 @@ _EDGE_ROLES: dict[EdgeType, tuple[Role, Role]] = {
     EdgeType.OU: (Role.U, Role.O),
 }
 
+
 #: Node quality: bonus per geometry source (mapper.md §10.1).
-_QUALITY_GEOM: dict[GeomSource, float] = {
-    GeomSource.STABLE_ANCHOR_FUSED: 3.5,
-    GeomSource.STABLE_ANCHOR: 3.0,
-    GeomSource.PROVISIONAL_ANCHOR: 2.0,
-    GeomSource.CANDIDATE_ANCHOR: 1.5,
-    GeomSource.WORLD_BBOX: 0.5,
-    GeomSource.WORLD_CENTROID: 0.2,
-    GeomSource.NONE: 0.0,
-}
-
-
 def _edge_type(child: Role, parent: Role) -> EdgeType | None:
     for et, roles in _EDGE_ROLES.items():
         if roles == (child, parent):
@@ -811,7 +800,7 @@ def _lowshot_candidate(
             f"lowshot: sibling-duplicate risk with {sib} (quality gap {gap:.2f})",
         )
         return None
-    quality = node_quality(state, post.child_id)
+    quality = node_quality(state, state.nodes[post.child_id])
     w = cfg.sibling_w_signal
     signal = min(
         1.0, w[0] * pe.selected + w[1] * pe.pass_thr + w[2] * (pe.assign > 0) + w[3] * pe.strong(cfg)
@@ -917,8 +906,8 @@ def _sibling_risk(state: MapState, cfg: LocalConfig, cid: str, p: str) -> tuple[
         if sib.role is not me.role or sib.label != me.label or _covisible(sib, me):
             continue
         if q_me is None:
-            q_me = node_quality(state, cid)
-        gap = node_quality(state, sib.node_id) - q_me
+            q_me = node_quality(state, state.nodes[cid])
+        gap = node_quality(state, sib) - q_me
         if gap >= cfg.sibling_quality_gap or (gap >= 0 and _close(state, cfg, me, sib)):
             return sib.node_id, gap
     return None
@@ -951,28 +940,6 @@ def _close(state: MapState, cfg: LocalConfig, a: NodeTrack, b: NodeTrack) -> boo
         return True
     union = va + vb - inter
     return union > 0 and inter / union >= cfg.sibling_close_iou
-
-
-def node_quality(state: MapState, node_id: str) -> float:
-    """The node quality score of mapper.md §10.1 (geometry, support, views and graph degree)."""
-    t = state.nodes[node_id]
-    a = state.cfg.anchor
-    ready = t.candidate_assoc_ready(
-        min_obs=a.assoc_ready_obs, min_points=a.assoc_ready_points, min_view=a.assoc_ready_view
-    )
-    q = _QUALITY_GEOM[t.geom_source(state.poses, assoc_ready=ready)] + (1.0 if t.stable else 0.0)
-    if t.anchor is not None:
-        q += 0.005 * min(t.anchor.n_points, 1500)
-        if t.fused:
-            q += 0.003 * min(len(t.anchor.points), 1500)
-    if t.candidate is not None:
-        q += 0.002 * min(t.candidate.n_points, 1500)
-    q += 0.2 * min(t.obs_count, 10) + 0.1 * min(t.visible_count, 10) + min(t.best_view_score, 2.0)
-    touching = [e for e in state.edges.edges() if node_id in (e.src, e.dst)]
-    committed = sum(1 for e in touching if e.status is EdgeStatus.COMMITTED)
-    tentative = len(touching) - committed
-    q += 2.0 * min(committed, 4) + 0.3 * min(tentative, 4) + (1.5 if committed else 0.0)
-    return q
 
 
 # ---- rehydration (§7.6), TTL prune, commit (§7.7) -----------------------------------------------------
