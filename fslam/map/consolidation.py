@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fslam.graph.model import LOCAL_EDGE_ROLES
 from fslam.map.graph import PersistentEdge
 from fslam.map.nodes import NodeTrack
 from fslam.map.posterior import PosteriorCore
@@ -287,8 +288,16 @@ def merge_nodes(
 
     before = [e for e in state.edges.edges() if loser in (e.src, e.dst)]
     state.edges.rewire(loser, survivor)
-    after = {e.edge_id: e for e in state.edges.edges()}
     why = f"merge {loser}->{survivor}"
+    if s.role is not lo.role:
+        # a cross-role merge (the IoU path) would leave local edges whose roles no longer fit their type
+        for child in sorted(state.edges.local):
+            e = state.edges.local[child]
+            want = LOCAL_EDGE_ROLES.get(e.edge_type)
+            roles = (state.nodes[e.src].role, state.nodes[e.dst].role) if survivor in (e.src, e.dst) else want
+            if want is not None and roles != want:
+                del state.edges.local[child]
+    after = {e.edge_id: e for e in state.edges.edges()}
     for e in before:
         moved = after.get(e.edge_id)
         if moved is not None and moved.src != loser and moved.dst != loser:

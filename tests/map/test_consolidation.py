@@ -365,3 +365,19 @@ def test_purge_skip_label() -> None:
     assert state.local_posteriors["D"].core.scores == {"X": 1.0}
     assert key not in state.remote_posteriors and key not in state.backlog
     assert rec.node_events[0].reason == "purge_label cabinet"
+
+
+def test_cross_role_merge_drops_edges_whose_roles_no_longer_fit() -> None:
+    """An O absorbed by a C (the IoU path): its carriers' O-C edges would read C → C and are removed."""
+    state = make_state()
+    add_node(state, "C1", Role.C, "drawer", frames=(0,))
+    add_node(state, "O1", Role.O, "cabinet", frames=(5,))
+    add_node(state, "C2", Role.C, "door", frames=(5,))
+    add_node(state, "U1", Role.U, "handle", frames=(0,))
+    state.edges.upsert_local(edge("C2", "O1", EdgeType.OC, edge_id="oc"))
+    state.edges.upsert_local(edge("U1", "C1", EdgeType.CU, edge_id="cu"))
+    rec = FrameRecords()
+    merge_nodes(state, "C1", "O1", 6, "test", rec)
+    assert "C2" not in state.edges.local  # C2 → C1 would be an O-C edge between two carriers
+    assert state.edges.local["U1"].dst == "C1"  # untouched edges stay
+    assert any(ev.edge_id == "oc" and ev.kind is EdgeEventKind.REMOVE for ev in rec.edge_events)
