@@ -19,7 +19,13 @@ from fslam.graph.model import LOCAL_EDGE_ROLES
 from fslam.map.graph import PersistentEdge
 from fslam.map.nodes import NodeTrack
 from fslam.map.posterior import PosteriorCore
-from fslam.map.remote import blocked_labels, node_geom_source, norm_text
+from fslam.map.remote import (
+    blocked_labels,
+    forget_node,
+    node_geom_source,
+    norm_text,
+    note_node,
+)
 from fslam.map.state import FrameRecords, MapState
 from fslam.msgs import (
     EdgeEvent,
@@ -53,14 +59,7 @@ _AGGREGATE_ORIGINS = frozenset({"aggregate"})
 
 
 def _degrees(state: MapState, node_id: str) -> tuple[int, int]:
-    committed = tentative = 0
-    for e in state.edges.edges():
-        if node_id in (e.src, e.dst):
-            if e.status is EdgeStatus.COMMITTED:
-                committed += 1
-            elif e.status is EdgeStatus.TENTATIVE:
-                tentative += 1
-    return committed, tentative
+    return state.edges.degree(node_id)
 
 
 def node_quality(state: MapState, node: NodeTrack) -> float:
@@ -198,6 +197,8 @@ def delete_node(state: MapState, node_id: str, frame: int, reason: str, rec: Fra
     competition-ledger entries, its backlog endpoints (cleared, so label resolution may retry), the
     ring entries that point at it; then a DELETE event. ``frame`` is the frame of the decision.
     """
+    from fslam.map import local_edges  # imported here: local_edges imports this module
+
     node = state.nodes.get(node_id)
     if node is None:
         return
@@ -206,8 +207,13 @@ def delete_node(state: MapState, node_id: str, frame: int, reason: str, rec: Fra
             _edge_event(e, EdgeEventKind.REMOVE, EdgeStatus.REMOVED, f"node_deleted {reason}")
         )
     state.local_posteriors.pop(node_id, None)
+    local_edges.forget_fresh(state, node_id)
     for child in sorted(state.local_posteriors):
-        state.local_posteriors[child].drop_parent(node_id)
+        lp = state.local_posteriors[child]
+        before = (lp.version, lp.core.version)
+        lp.drop_parent(node_id)
+        if (lp.version, lp.core.version) != before:
+            local_edges.note_changed(state, child)
     for key, pair in _remote_pairs(state):
         if node_id in pair:
             _drop_remote_pair(state, key, pair)
@@ -215,6 +221,7 @@ def delete_node(state: MapState, node_id: str, frame: int, reason: str, rec: Fra
     _rekey_ledger(state.parent_competition, node_id, None)
     _rewrite_ids(state, node_id, "")
     del state.nodes[node_id]
+    forget_node(state, node_id)
     rec.node_events.append(_node_event(node, NodeEventKind.DELETE, reason))
 
 
@@ -281,12 +288,14 @@ def merge_nodes(
     dropped); the ledgers, the backlog and the ring point at the survivor. One MERGE event on the
     survivor with ``other`` = the loser. ``frame`` is the frame of the decision.
     """
+    from fslam.map import local_edges  # imported here: local_edges imports this module
+
     if survivor == loser or survivor not in state.nodes or loser not in state.nodes:
         return
     s, lo = state.nodes[survivor], state.nodes[loser]
     _merge_stats(state, s, lo)
 
-    before = [e for e in state.edges.edges() if loser in (e.src, e.dst)]
+    before = state.edges.touching(loser)
     state.edges.rewire(loser, survivor)
     why = f"merge {loser}->{survivor}"
     if s.role is not lo.role:
@@ -297,15 +306,15 @@ def merge_nodes(
             roles = (state.nodes[e.src].role, state.nodes[e.dst].role) if survivor in (e.src, e.dst) else want
             if want is not None and roles != want:
                 del state.edges.local[child]
-    after = {e.edge_id: e for e in state.edges.edges()}
     for e in before:
-        moved = after.get(e.edge_id)
+        moved = state.edges.last_with_id(e.edge_id)
         if moved is not None and moved.src != loser and moved.dst != loser:
             rec.edge_events.append(_edge_event(moved, EdgeEventKind.REPLACE, moved.status, why))
         else:
             rec.edge_events.append(_edge_event(e, EdgeEventKind.REMOVE, EdgeStatus.REMOVED, why))
 
     lp = state.local_posteriors.pop(loser, None)
+    local_edges.forget_fresh(state, loser)
     if lp is not None:
         sp = state.local_posteriors.get(survivor)
         if sp is None:
@@ -316,16 +325,25 @@ def merge_nodes(
             sp.fallback |= lp.fallback
             if not sp.stable_parent and lp.stable_parent:
                 sp.stable_parent, sp.stable_source = lp.stable_parent, lp.stable_source
+            sp.version += 1
+        local_edges.note_fresh(state, survivor)
     for child in sorted(state.local_posteriors):
         p = state.local_posteriors[child]
+        before = (p.version, p.core.version)
         p.core.rename(loser, survivor)
         if loser in p.fallback:
             p.fallback.discard(loser)
             p.fallback.add(survivor)
+            p.version += 1
         if p.stable_parent == loser:
             p.stable_parent = survivor
+            p.version += 1
+        if (p.version, p.core.version) != before:
+            local_edges.note_changed(state, child)
     if survivor in state.local_posteriors:
         state.local_posteriors[survivor].drop_parent(survivor)
+        local_edges.note_changed(state, survivor)
+    local_edges.note_seen(state, survivor)  # its label may have changed
 
     for key, pair in _remote_pairs(state):
         if loser not in pair:
@@ -347,6 +365,8 @@ def merge_nodes(
     _rekey_ledger(state.parent_competition, loser, survivor)
     _rewrite_ids(state, loser, survivor)
     del state.nodes[loser]
+    forget_node(state, loser)
+    note_node(state, survivor)
     rec.node_events.append(_node_event(s, NodeEventKind.MERGE, reason, other=loser))
 
 
@@ -399,6 +419,105 @@ def pair_geometry(a: NodeTrack, b: NodeTrack) -> PairGeometry | None:
     dist = float(np.linalg.norm(centre(a, amin, amax) - centre(b, bmin, bmax)))
     half = min(0.5 * float(np.linalg.norm(amax - amin)), 0.5 * float(np.linalg.norm(bmax - bmin)))
     return PairGeometry(iou, overlap, dist, half)
+
+
+@dataclass(frozen=True)
+class _NodeBox:
+    """A node's share of :func:`pair_geometry` and its observed frames, computed once per pass."""
+
+    frames: frozenset[int]
+    lo: np.ndarray | None
+    hi: np.ndarray | None
+    volume: float
+    centre: np.ndarray | None
+    half_diag: float
+
+
+def _node_box(n: NodeTrack) -> _NodeBox:
+    frames = frozenset(n.observed_frames)
+    if n.box_min_world_est is None or n.box_max_world_est is None:
+        return _NodeBox(frames, None, None, 0.0, None, 0.0)
+    lo = np.asarray(n.box_min_world_est, dtype=np.float64)
+    hi = np.asarray(n.box_max_world_est, dtype=np.float64)
+    centre = (
+        np.asarray(n.centroid_world_est, dtype=np.float64)
+        if n.centroid_world_est is not None
+        else 0.5 * (lo + hi)
+    )
+    volume = float(np.prod(np.clip(hi - lo, 0.0, None)))
+    return _NodeBox(frames, lo, hi, volume, centre, 0.5 * float(np.linalg.norm(hi - lo)))
+
+
+def _pair_geometry(a: _NodeBox, b: _NodeBox) -> PairGeometry | None:
+    """:func:`pair_geometry` from the nodes' cached terms (the same operations, the same values)."""
+    if a.lo is None or a.hi is None or b.lo is None or b.hi is None:
+        return None
+    inter = float(np.prod(np.clip(np.minimum(a.hi, b.hi) - np.maximum(a.lo, b.lo), 0.0, None)))
+    va, vb = a.volume, b.volume
+    union = va + vb - inter
+    iou = inter / union if union > 0.0 else 0.0
+    overlap = inter / min(va, vb) if min(va, vb) > 0.0 else 0.0
+    dist = float(np.linalg.norm(a.centre - b.centre))  # type: ignore[operator]
+    return PairGeometry(iou, overlap, dist, min(a.half_diag, b.half_diag))
+
+
+#: Slack of the vectorised pre-test of the merge geometry, far above its rounding error.
+_GEOM_EPS = 1e-9
+
+
+def _certain_geometry_rejects(state: MapState, pairs: list[tuple[str, str]]) -> set[tuple[str, str]]:
+    """Ledger pairs whose world EMA boxes fail both merge paths by more than :data:`_GEOM_EPS`.
+
+    One vectorised pass over the ledger at the start of :func:`consolidate`: IoU at most
+    ``iou_merge`` and (different roles, or the centroid distance at least the smaller half-diagonal).
+    NumPy's batched sums may round differently from :func:`pair_geometry`, so only pairs clear of both
+    thresholds by the slack are returned; the rest, and every pair of a node that a merge changes
+    later in the pass, are tested exactly. A pair with a node without a world box has no geometry
+    and is returned too.
+    """
+    nodes = state.nodes
+    rows: dict[str, int] = {}
+    boxed: list[NodeTrack] = []
+    no_box: set[str] = set()
+    for pair in pairs:
+        for nid in pair:
+            if nid in rows or nid in no_box or nid not in nodes:
+                continue
+            n = nodes[nid]
+            if n.box_min_world_est is None or n.box_max_world_est is None:
+                no_box.add(nid)
+            else:
+                rows[nid] = len(boxed)
+                boxed.append(n)
+    out = {p for p in pairs if p[0] in no_box or p[1] in no_box}
+    both = [p for p in pairs if p[0] in rows and p[1] in rows]
+    if not both:
+        return out
+    lo = np.array([np.asarray(n.box_min_world_est, dtype=np.float64) for n in boxed]).reshape(-1, 3)
+    hi = np.array([np.asarray(n.box_max_world_est, dtype=np.float64) for n in boxed]).reshape(-1, 3)
+    centre = np.array(
+        [
+            np.asarray(n.centroid_world_est, dtype=np.float64)
+            if n.centroid_world_est is not None
+            else 0.5 * (lo[k] + hi[k])
+            for k, n in enumerate(boxed)
+        ]
+    ).reshape(-1, 3)
+    role = np.array([n.role.value for n in boxed])
+    i = np.array([rows[p[0]] for p in both])
+    j = np.array([rows[p[1]] for p in both])
+    with np.errstate(all="ignore"):
+        inter = np.prod(np.clip(np.minimum(hi[i], hi[j]) - np.maximum(lo[i], lo[j]), 0.0, None), axis=1)
+        vol = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
+        union = vol[i] + vol[j] - inter
+        iou = np.where(union > 0.0, inter / np.where(union > 0.0, union, 1.0), 0.0)
+        half = 0.5 * np.sqrt(((hi - lo) ** 2).sum(axis=1))
+        half_pair = np.minimum(half[i], half[j])
+        dist = np.sqrt(((centre[i] - centre[j]) ** 2).sum(axis=1))
+        far = dist >= half_pair + _GEOM_EPS * (1.0 + half_pair)
+        reject = (iou <= state.cfg.consolidation.iou_merge - _GEOM_EPS) & ((role[i] != role[j]) | far)
+    out.update(p for p, r in zip(both, reject.tolist(), strict=True) if r)
+    return out
 
 
 def _has_committed(state: MapState, node_id: str) -> bool:
@@ -467,30 +586,35 @@ def consolidate(state: MapState, frame: int, rec: FrameRecords) -> list[tuple[st
             n = merged_into[n]
         return n
 
-    seen_frames: dict[str, set[int]] = {}
+    boxes: dict[str, _NodeBox] = {}
 
-    def frames_of(node: NodeTrack) -> set[int]:
-        # merges change a survivor's frames: drop its cached set when it absorbs a loser (below)
-        got = seen_frames.get(node.node_id)
-        if got is None:
-            got = seen_frames[node.node_id] = set(node.observed_frames)
-        return got
+    def box(n: NodeTrack) -> _NodeBox:
+        hit = boxes.get(n.node_id)
+        if hit is None:
+            hit = boxes[n.node_id] = _node_box(n)
+        return hit
 
-    for a_id, b_id in sorted(state.competition):
+    ledger = sorted(state.competition)
+    rejects = _certain_geometry_rejects(state, ledger)
+    changed: set[str] = set()  # survivors of this pass, whose geometry the pre-test did not see
+    for a_id, b_id in ledger:
         a_id, b_id = resolve(a_id), resolve(b_id)
         key = (a_id, b_id) if a_id < b_id else (b_id, a_id)
         if a_id == b_id or key in visited or a_id not in state.nodes or b_id not in state.nodes:
             continue
         visited.add(key)
+        if key in rejects and a_id not in changed and b_id not in changed:
+            continue
         count = state.competition.get(key, 0)  # merges move counts onto the survivor's pairs
         if count < 1:
             continue
         a, b = state.nodes[key[0]], state.nodes[key[1]]
         if a.origin in _AGGREGATE_ORIGINS or b.origin in _AGGREGATE_ORIGINS:
             continue
-        if not frames_of(a).isdisjoint(frames_of(b)):
+        ba, bb = box(a), box(b)
+        if not ba.frames.isdisjoint(bb.frames):
             continue
-        g = pair_geometry(a, b)
+        g = _pair_geometry(ba, bb)
         if g is None:
             continue
         if g.iou > cc.iou_merge:
@@ -504,9 +628,10 @@ def consolidate(state: MapState, frame: int, rec: FrameRecords) -> list[tuple[st
             continue
         reason = f"{path} iou={g.iou:.3f} dist={g.dist_m:.3f} half_diag={g.half_diag_m:.3f} count={count}"
         merge_nodes(state, survivor.node_id, loser.node_id, frame, reason, rec)
-        seen_frames.pop(survivor.node_id, None)
-        seen_frames.pop(loser.node_id, None)
         merged_into[loser.node_id] = survivor.node_id
+        boxes.pop(survivor.node_id, None)  # the merge changed its frames (and maybe its box)
+        boxes.pop(loser.node_id, None)
+        changed.add(survivor.node_id)
         out.append((survivor.node_id, loser.node_id, path))
     return out
 
@@ -536,7 +661,7 @@ def prune_orphans(state: MapState, frame: int, rec: FrameRecords) -> list[str]:
         # cheap tests first: most units never lost a parent competition
         if node.parent_competition_losses < cc.orphan_min_losses:
             continue
-        touching = [e for e in state.edges.edges() if node.node_id in (e.src, e.dst)]
+        touching = state.edges.touching(node.node_id)
         if any(e.status is EdgeStatus.COMMITTED for e in touching):
             continue
         if any(e.edge_type is EdgeType.REMOTE for e in touching):

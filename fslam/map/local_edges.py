@@ -45,6 +45,10 @@ __all__ = [
     "PREFER_CARRIER",
     "PairEvidence",
     "commit_local_edges",
+    "forget_fresh",
+    "note_changed",
+    "note_fresh",
+    "note_seen",
     "prune_tentative",
     "refresh_tentative_local_edges",
     "rehydrate_oc_edges",
@@ -163,19 +167,40 @@ def _parent_geom(cfg: LocalConfig, child: FrameObs, parent: FrameObs) -> float:
     c = np.asarray(child.centroid_world, dtype=np.float64)
     lo = np.asarray(parent.box_min_world, dtype=np.float64)
     hi = np.asarray(parent.box_max_world, dtype=np.float64)
-    if np.all(np.isfinite(c)) and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+    # element-wise float comparisons in Python: the same IEEE values as the array expressions
+    cl, lol, hil = c.tolist(), lo.tolist(), hi.tolist()
+    if all(map(math.isfinite, cl)) and all(map(math.isfinite, lol)) and all(map(math.isfinite, hil)):
         e = cfg.geom_box_expand_m
-        if np.all(c >= lo - e) and np.all(c <= hi + e):
+        if all(x >= a - e for x, a in zip(cl, lol, strict=True)) and all(
+            x <= b + e for x, b in zip(cl, hil, strict=True)
+        ):
             terms.append(1.0)
         else:
             ext = float(np.linalg.norm(hi - lo))
             d = float(np.linalg.norm(c - np.asarray(parent.centroid_world, dtype=np.float64)))
             terms.append(max(0.0, 1.0 - min(1.0, d / ext)) if ext > 0 else 0.0)
-    return float(np.mean(terms)) if terms else 0.0
+    if not terms:
+        return 0.0
+    # np.mean of one or two floats, without the array round trip
+    return terms[0] if len(terms) == 1 else (terms[0] + terms[1]) / 2
 
 
 def _frame_children(state: MapState, fin: FrameInput) -> dict[str, _Child]:
-    """Every matched U/C child node of the frame with its filtered candidate parents (mapper.md §7.1)."""
+    """Every matched U/C child node of the frame with its filtered candidate parents (mapper.md §7.1).
+
+    Built once per frame: the first call after association stores the result in
+    ``state.local_children`` and later calls with the same frame input reuse it (nothing in between
+    changes a node; the result is only read).
+    """
+    cached = state.local_children
+    if cached is not None and cached[0] is fin:
+        return cached[1]
+    children = _build_frame_children(state, fin)
+    state.local_children = (fin, children)
+    return children
+
+
+def _build_frame_children(state: MapState, fin: FrameInput) -> dict[str, _Child]:
     cfg = state.cfg.local
     children: dict[str, _Child] = {}
     for fo in sorted(fin.observations, key=lambda o: int(cast(NodeObservation, o.obs).det_id)):
@@ -331,6 +356,68 @@ def _frame_support(
     return {p: u_all[p] for p in sorted(pool) if u_all[p] > 0.0}, drop
 
 
+# ---- posterior freshness ------------------------------------------------------------------------
+
+
+def _freshest(post: LocalParentPosterior) -> int:
+    """The newest frame among a posterior's update, support frames and stored evidence."""
+    c = post.core
+    f = c.last_update_frame
+    for frames in c.support_frames.values():
+        if frames:
+            f = max(f, max(frames))
+    for pe in post.last_evidence.values():
+        if isinstance(pe, PairEvidence):
+            f = max(f, pe.frame)
+    return f
+
+
+def note_fresh(state: MapState, child_id: str, frame: int | None = None) -> None:
+    """Record that ``child_id``'s posterior may hold support or evidence as new as ``frame``.
+
+    ``frame`` None recomputes the bound from the posterior itself (after a merge). Every change that
+    adds support frames or evidence to a local posterior calls this; deletions call
+    :func:`forget_fresh`.
+    """
+    post = state.local_posteriors.get(child_id)
+    if post is None:
+        forget_fresh(state, child_id)
+        return
+    f = _freshest(post) if frame is None else max(frame, state.local_fresh.get(child_id, frame))
+    state.local_fresh[child_id] = f
+    state.local_live.add(child_id)
+    _commits(state).dirty.add(child_id)
+
+
+def forget_fresh(state: MapState, child_id: str) -> None:
+    """Drop a removed posterior from the freshness index (and its last commit)."""
+    state.local_fresh.pop(child_id, None)
+    state.local_live.discard(child_id)
+    _commits(state).forget(child_id)
+
+
+def _live_posteriors(state: MapState, frame: int) -> list[str]:
+    """The children whose posterior has support or evidence within ``ttl_frames`` of ``frame``, sorted.
+
+    No other posterior can write or propose an edge this frame: a tentative write needs a support
+    frame of its parent at or after ``frame − ttl_frames`` and a low-shot candidate evidence that
+    recent (:func:`_write_tentative`, :func:`_lowshot_candidate`), so visiting only these gives
+    what visiting every posterior gives. The index is rebuilt from the posteriors when their number
+    disagrees with it (posteriors made outside this module).
+    """
+    posts = state.local_posteriors
+    if len(state.local_fresh) != len(posts):
+        state.local_fresh.clear()
+        state.local_live.clear()
+        for cid in posts:
+            note_fresh(state, cid)
+    limit = frame - state.cfg.local.ttl_frames
+    fresh = state.local_fresh
+    stale = [cid for cid in state.local_live if fresh.get(cid, limit - 1) < limit]
+    state.local_live.difference_update(stale)
+    return sorted(cid for cid in state.local_live if cid in posts)
+
+
 # ---- posterior update (§7.3–7.4) --------------------------------------------------------------------
 
 
@@ -364,6 +451,7 @@ def update_local_posteriors(state: MapState, fin: FrameInput, rec: FrameRecords)
                 post.fallback.discard(p)
             post.last_evidence[p] = child.cands[p]
         post.owner_mode = child.obs.owner_mode
+        note_fresh(state, cid, fin.frame)
         post.update(
             fin.frame,
             u,
@@ -377,6 +465,7 @@ def update_local_posteriors(state: MapState, fin: FrameInput, rec: FrameRecords)
         for a, b in itertools.combinations(sorted(post.core.scores), 2):
             state.note_competition(a, b)
         rec.local_updates.append(_posterior_record(cfg, post, u))
+    _commits(state).seen.update(fo.node_id for fo in fin.observations if fo.node_id)
 
 
 def _posterior_record(
@@ -664,7 +753,7 @@ def refresh_tentative_local_edges(state: MapState, fin: FrameInput, rec: FrameRe
         return
     children = _frame_children(state, fin)
     lowshot: list[_LowShot] = []
-    for cid in sorted(state.local_posteriors):
+    for cid in _live_posteriors(state, fin.frame):
         post = state.local_posteriors[cid]
         if cid not in state.nodes:
             continue
@@ -951,7 +1040,7 @@ def rehydrate_oc_edges(state: MapState, fin: FrameInput, rec: FrameRecords) -> N
     if not cfg.temporal_posterior or not cfg.rehydrate_oc:
         return
     children = _frame_children(state, fin)
-    for cid in sorted(state.local_posteriors):
+    for cid in _live_posteriors(state, fin.frame):
         if _role(state, cid) is not Role.C or cid in state.edges.local:
             continue
         post = state.local_posteriors[cid]
@@ -992,18 +1081,24 @@ def commit_local_edges(state: MapState, kf_id: int, frame: int, rec: FrameRecord
     ``frame`` is the frame of the commit pass: every frame by default (the paper commits a relation
     once its posterior is ready), every keyframe with ``map.commit_keyframes_only`` (the reference).
     Commits happen only here.
+
+    Only the children whose decision may differ from the last call are visited (:class:`_Commits`);
+    the others would write the edge they wrote then, which changes nothing and logs nothing.
     """
     cfg = state.cfg.local
     if not cfg.temporal_posterior:
         return
-    for cid in sorted(state.local_posteriors):
+    commits = _commits(state)
+    for cid in commits.todo(state):
         post = state.local_posteriors[cid]
         p = post.stable_parent
         if not p or not _commit_ready(cfg, post):
+            commits.record(state, cid, post)
             continue
         crole, prole = _role(state, cid), _role(state, p)
         et = _edge_type(crole, prole) if crole is not None and prole is not None else None
         if et is None:
+            commits.record(state, cid, post)
             continue
         edge = _posterior_edge(
             state,
@@ -1024,7 +1119,119 @@ def commit_local_edges(state: MapState, kf_id: int, frame: int, rec: FrameRecord
         why = why or _arbitrate(state, cfg, post, et, None)
         if why:
             _emit(rec, edge, EdgeEventKind.BLOCKED, f"stable_commit: {why} (frame {frame})")
+            commits.record(state, cid, post, blocked=True)
             continue
         _force(state, rec, edge, "stable_commit")
         if post.stable_since_kf < 0:
             post.stable_since_kf = kf_id
+        commits.record(state, cid, post, et=et)
+
+
+#: Per child: (posterior, its version, its core's version, the committed edge as stored or None, the
+#: stable parent, the (edge type, child label, parent label) key of its relation text or None, refused).
+_Decision = tuple[
+    LocalParentPosterior, int, int, PersistentEdge | None, str, tuple[str, str, str] | None, bool
+]
+
+
+class _Commits:
+    """The last decision of :func:`commit_local_edges` per child, and what could change it since.
+
+    A decision is a function of the child's posterior, the edge stored for the child, the labels of
+    the child and its stable parent with their relation text, and the two nodes' roles; committing
+    the same edge again over itself writes and logs nothing. So a child is decided again only when
+    its posterior changed (``dirty``: an update, a merge, a dropped parent), its stored edge was
+    written (the edge store's journal), it or its parent was observed or merged (``seen``: labels),
+    the relation text of its label pair changed, or its commit was refused (a refusal is logged on
+    every call). Everything is decided again when the decisions do not cover the posteriors one to
+    one (posteriors made elsewhere). Kept in ``state.local_commits``.
+    """
+
+    def __init__(self) -> None:
+        self.decisions: dict[str, _Decision] = {}
+        self.by_parent: dict[str, set[str]] = {}
+        self.by_text: dict[tuple[str, str, str], set[str]] = {}
+        self.texts: dict[tuple[str, str, str], str] = {}
+        self.blocked: set[str] = set()
+        self.dirty: set[str] = set()
+        self.seen: set[str] = set()
+
+    def todo(self, state: MapState) -> list[str]:
+        """The children to decide again, sorted (all of them when the decisions are incomplete)."""
+        posts = state.local_posteriors
+        changed = state.edges.take_changed_local()
+        new = sum(1 for c in self.dirty if c in posts and c not in self.decisions)
+        if len(self.decisions) + new != len(posts):
+            out = set(posts)
+        else:
+            out = self.dirty | self.blocked | changed
+            for n in self.seen:
+                out.add(n)
+                out |= self.by_parent.get(n, set())
+            for key, cids in self.by_text.items():
+                text = state.relation_text(*key)
+                if text != self.texts.get(key):
+                    self.texts[key] = text
+                    out |= cids
+        self.dirty.clear()
+        self.seen.clear()
+        return sorted(c for c in out if c in posts)
+
+    def forget(self, cid: str) -> None:
+        """Drop the decision of a child (its posterior is gone, or it is decided again)."""
+        old = self.decisions.pop(cid, None)
+        self.blocked.discard(cid)
+        if old is None:
+            return
+        kids = self.by_parent.get(old[4])
+        if kids is not None:
+            kids.discard(cid)
+            if not kids:
+                del self.by_parent[old[4]]
+        if old[5] is not None:
+            users = self.by_text.get(old[5])
+            if users is not None:
+                users.discard(cid)
+                if not users:
+                    del self.by_text[old[5]]
+                    self.texts.pop(old[5], None)
+
+    def record(
+        self,
+        state: MapState,
+        cid: str,
+        post: LocalParentPosterior,
+        *,
+        et: EdgeType | None = None,
+        blocked: bool = False,
+    ) -> None:
+        """Remember the decision just taken for ``cid`` (``et`` set when an edge was committed)."""
+        self.forget(cid)
+        p = post.stable_parent
+        edge = state.edges.local.get(cid) if et is not None else None
+        key = None
+        if et is not None:
+            key = (str(et), state.nodes[cid].label, state.nodes[p].label)
+            self.by_text.setdefault(key, set()).add(cid)
+            self.texts.setdefault(key, state.relation_text(*key))
+        self.by_parent.setdefault(p, set()).add(cid)
+        if blocked:
+            self.blocked.add(cid)
+        self.decisions[cid] = (post, post.version, post.core.version, edge, p, key, blocked)
+
+
+def _commits(state: MapState) -> _Commits:
+    commits = state.local_commits
+    if not isinstance(commits, _Commits):
+        commits = state.local_commits = _Commits()
+    return commits
+
+
+def note_changed(state: MapState, child_id: str) -> None:
+    """A child's posterior changed outside an update (a merge, a dropped parent)."""
+    _commits(state).dirty.add(child_id)
+
+
+def note_seen(state: MapState, node_id: str) -> None:
+    """A node's label may have changed outside an observation (a merge survivor)."""
+    _commits(state).seen.add(node_id)

@@ -37,6 +37,8 @@ class PosteriorCore(Generic[K]):
     latest_margin: float = 0.0
     last_u: dict[K, float] = field(default_factory=dict)
     last_update_frame: int = -1
+    #: Bumped by every re-rank, so a reader can tell that the core may have changed.
+    version: int = field(default=0, compare=False, repr=False)
 
     def accumulate(self, frame: int, u: Mapping[K, float], decay: float) -> None:
         """One update: latest margin from ``u``, decay, add ``u``, re-rank, push the history."""
@@ -64,6 +66,7 @@ class PosteriorCore(Generic[K]):
 
     def rank(self) -> None:
         """Recompute top1, top2 and the margin (ties broken by key order for determinism)."""
+        self.version += 1
         ranked = sorted(self.scores.items(), key=lambda kv: (-kv[1], repr(kv[0])))
         self.top1 = ranked[0][0] if ranked else None
         self.top2 = ranked[1][0] if len(ranked) > 1 else None
@@ -101,7 +104,10 @@ class PosteriorCore(Generic[K]):
         return tail[0] is not None and all(h == tail[0] for h in tail)
 
     def drop(self, key: K) -> None:
-        """Forget a candidate."""
+        """Forget a candidate (nothing happens when the core does not know it)."""
+        known = key in self.scores or key in self.support_frames or key in self.last_u
+        if not known and all(h != key for h in self.history):
+            return
         self.scores.pop(key, None)
         self.support_frames.pop(key, None)
         self.last_u.pop(key, None)
@@ -149,6 +155,8 @@ class LocalParentPosterior:
     fallback: set[str] = field(default_factory=set)
     owner_mode: str = ""
     last_evidence: dict[str, object] = field(default_factory=dict)
+    #: Bumped by :meth:`update` and by a :meth:`drop_parent` that changes something.
+    version: int = field(default=0, compare=False, repr=False)
 
     def update(
         self,
@@ -163,6 +171,7 @@ class LocalParentPosterior:
         max_switches: int,
     ) -> None:
         """Accumulate this frame's support and re-evaluate stability (mapper.md §7.3 steps 1–8)."""
+        self.version += 1
         c = self.core
         c.accumulate(frame, u, decay)
         top = c.top1
@@ -205,6 +214,8 @@ class LocalParentPosterior:
 
     def drop_parent(self, parent_id: str) -> None:
         """Forget a parent (deleted or disallowed)."""
+        if parent_id in self.fallback or self.stable_parent == parent_id:
+            self.version += 1
         self.core.drop(parent_id)
         self.fallback.discard(parent_id)
         if self.stable_parent == parent_id:

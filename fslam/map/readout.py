@@ -10,6 +10,8 @@ functional place signature and its graphlets (mapper.md §13.1–13.2), consumed
 from __future__ import annotations
 
 import math
+import struct
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -47,13 +49,38 @@ def _t3(v: np.ndarray | None) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
-def _snapshot_node(state: MapState, node: NodeTrack) -> SnapshotNode:
+#: Corner selectors of :func:`fslam.map.nodes.box_corners` (0 = minimum, 1 = maximum), built once.
+_CORNER_IDX = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) == 0
+
+
+def _world_readout(
+    state: MapState, node: NodeTrack, source: GeomSource
+) -> tuple[np.ndarray | None, tuple[np.ndarray, np.ndarray] | None]:
+    """``(predict_centroid_world, world_box)`` of a node: the same operations as those methods."""
+    g = node.local_geom(source)
+    if g is not None:
+        T = state.poses.T_world_kf(g.kf_id)
+        R, t = T[:3, :3].T, T[:3, 3]
+        lo = np.asarray(g.box_min, dtype=np.float64)
+        hi = np.asarray(g.box_max, dtype=np.float64)
+        corners = np.where(_CORNER_IDX, lo, hi).reshape(-1, 3) @ R + t
+        centroid = (np.asarray(g.centroid, dtype=np.float64).reshape(-1, 3) @ R + t)[0]
+        return centroid, (corners.min(axis=0), corners.max(axis=0))
+    c = node.centroid_world_est
+    centroid = np.asarray(c, dtype=np.float64) if c is not None else None
+    if node.box_min_world_est is not None and node.box_max_world_est is not None:
+        return centroid, (node.box_min_world_est, node.box_max_world_est)
+    if c is not None:
+        return centroid, (c, c)
+    return centroid, None
+
+
+def _snapshot_node(state: MapState, node: NodeTrack, cache: _SnapshotCache | None = None) -> SnapshotNode:
     source = node_geom_source(state, node)
     anchored = node.stable and node.anchor is not None and node.anchor.kf_id in state.poses
     g = node.anchor if anchored else None
-    box = node.world_box(state.poses, source)
-    centroid = node.predict_centroid_world(state.poses, source)
-    return SnapshotNode(
+    centroid, box = _world_readout(state, node, source)
+    args = (
         node.node_id,
         node.label,
         node.role,
@@ -70,25 +97,51 @@ def _snapshot_node(state: MapState, node: NodeTrack) -> SnapshotNode:
         node.first_seen_frame,
         node.last_seen_frame,
     )
+    if cache is None:
+        return SnapshotNode(*args)
+    # the floats by their bytes: a reused message must not turn -0.0 into 0.0 or change a NaN
+    key = (
+        args[:5],
+        args[11:],
+        struct.pack("18d", *args[5], *args[6], *args[7], *args[8], *args[9], *args[10]),
+    )
+    hit = cache.nodes.get(node.node_id)
+    msg = hit[1] if hit is not None and hit[0] == key else SnapshotNode(*args)
+    cache.next_nodes[node.node_id] = (key, msg)
+    return msg
 
 
-def _collapsed_text(state: MapState, e: PersistentEdge) -> str:
-    if e.edge_type is not EdgeType.CU:
-        return ""
-    oc = state.edges.local.get(e.dst)
-    if oc is None or oc.edge_type is not EdgeType.OC:
-        return ""
-    unit, obj = state.nodes.get(e.src), state.nodes.get(oc.dst)
-    if unit is None or obj is None:
-        return ""
-    return state.relation_text(EdgeType.OU.value, unit.label, obj.label) or e.relation_text
+@dataclass
+class _SnapshotCache:
+    """The previous snapshot's node and edge messages, reused where their content is unchanged.
+
+    Messages are immutable, so a snapshot may share them with the last one; building one is the
+    larger part of a snapshot's cost. Kept in ``state.snapshot_cache``.
+    """
+
+    nodes: dict[str, tuple[object, SnapshotNode]] = field(default_factory=dict)
+    edges: dict[tuple[str, str], tuple[PersistentEdge, str, SnapshotEdge]] = field(default_factory=dict)
+    next_nodes: dict[str, tuple[object, SnapshotNode]] = field(default_factory=dict)
+    next_edges: dict[tuple[str, str], tuple[PersistentEdge, str, SnapshotEdge]] = field(default_factory=dict)
+
+    def advance(self) -> None:
+        self.nodes, self.next_nodes = self.next_nodes, {}
+        self.edges, self.next_edges = self.next_edges, {}
 
 
-def snapshot(state: MapState, frame: int, stamp_ns: int, kf_id: int, *, final: bool) -> GraphSnapshot:
-    """The whole graph now: every node (unpromoted ones included, as the reference exports them) and edge."""
-    nodes = tuple(_snapshot_node(state, n) for n in state.sorted_nodes())
-    edges = tuple(
-        SnapshotEdge(
+def _snapshot_edge(
+    state: MapState,
+    e: PersistentEdge,
+    cache: _SnapshotCache,
+    slot: tuple[str, str],
+    texts: dict[tuple[str, str, str], str],
+) -> SnapshotEdge:
+    collapsed = _collapsed_text(state, e, texts)
+    hit = cache.edges.get(slot)
+    if hit is not None and hit[0] is e and hit[1] == collapsed:
+        msg = hit[2]
+    else:
+        msg = SnapshotEdge(
             e.edge_id,
             e.src,
             e.dst,
@@ -101,10 +154,45 @@ def snapshot(state: MapState, frame: int, stamp_ns: int, kf_id: int, *, final: b
             e.committed_kf,
             e.first_seen_frame,
             e.last_seen_frame,
-            _collapsed_text(state, e),
+            collapsed,
         )
-        for e in state.edges.edges()
+    cache.next_edges[slot] = (e, collapsed, msg)
+    return msg
+
+
+def _collapsed_text(
+    state: MapState, e: PersistentEdge, texts: dict[tuple[str, str, str], str] | None = None
+) -> str:
+    if e.edge_type is not EdgeType.CU:
+        return ""
+    oc = state.edges.local.get(e.dst)
+    if oc is None or oc.edge_type is not EdgeType.OC:
+        return ""
+    unit, obj = state.nodes.get(e.src), state.nodes.get(oc.dst)
+    if unit is None or obj is None:
+        return ""
+    key = (EdgeType.OU.value, unit.label, obj.label)
+    if texts is None:
+        return state.relation_text(*key) or e.relation_text
+    text = texts.get(key)
+    if text is None:
+        text = texts[key] = state.relation_text(*key)
+    return text or e.relation_text
+
+
+def snapshot(state: MapState, frame: int, stamp_ns: int, kf_id: int, *, final: bool) -> GraphSnapshot:
+    """The whole graph now: every node (unpromoted ones included, as the reference exports them) and edge."""
+    cache = state.snapshot_cache
+    if not isinstance(cache, _SnapshotCache):
+        cache = state.snapshot_cache = _SnapshotCache()
+    nodes = tuple(_snapshot_node(state, n, cache) for n in state.sorted_nodes())
+    store = state.edges
+    texts: dict[tuple[str, str, str], str] = {}  # the relation texts cannot change during a snapshot
+    edges = tuple(
+        [_snapshot_edge(state, store.local[k], cache, ("local", k), texts) for k in sorted(store.local)]
+        + [_snapshot_edge(state, store.remote[k], cache, ("remote", k), texts) for k in sorted(store.remote)]
     )
+    cache.advance()
     return GraphSnapshot(frame, stamp_ns, kf_id, final, nodes, edges)
 
 

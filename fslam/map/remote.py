@@ -16,9 +16,11 @@ evidence that first supported the pair, ``remote:<frame>:<from_det>><to_det>``.
 
 from __future__ import annotations
 
+import bisect
+import heapq
 import math
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -27,7 +29,13 @@ from fslam.map.config import RemoteConfig
 from fslam.map.graph import PersistentEdge
 from fslam.map.nodes import FrameObs, NodeTrack, geom_maturity
 from fslam.map.posterior import PosteriorCore, RemotePairPosterior
-from fslam.map.state import BacklogEntry, FrameInput, FrameRecords, MapState, RemoteTemplate
+from fslam.map.state import (
+    BacklogEntry,
+    FrameInput,
+    FrameRecords,
+    MapState,
+    RemoteTemplate,
+)
 from fslam.msgs import (
     EdgeEvent,
     EdgeEventKind,
@@ -44,8 +52,10 @@ __all__ = [
     "commit_remote_edges",
     "distance_prior",
     "endpoint_maturity",
+    "forget_node",
     "node_geom_source",
     "norm_text",
+    "note_node",
     "process_templates",
     "refresh_tentative_remote_edges",
     "relation_key",
@@ -89,6 +99,113 @@ def blocked_labels(skip_labels: Iterable[str]) -> frozenset[str]:
     return frozenset(norm_text(s) for s in skip_labels)
 
 
+class _LabelIndex:
+    """Normalised node label → node ids, for template pairing and backlog resolution.
+
+    Kept in ``state.label_index``. A node's label changes only when it is observed (association's
+    track update) or merged (consolidation), so the index is brought up to date from each frame's
+    observations (:func:`_labels`) and by consolidation (:func:`note_node_label`,
+    :func:`forget_node_label`); it is rebuilt from every node when its size disagrees with the node
+    table (nodes made or removed elsewhere).
+    """
+
+    def __init__(self) -> None:
+        self.groups: dict[str, set[str]] = {}
+        self.of: dict[str, str] = {}
+        self.version = 0
+        self._matching: dict[tuple[str, int], tuple[int, list[str]]] = {}
+
+    def put(self, node_id: str, label: str) -> None:
+        old = self.of.get(node_id)
+        if old == label:
+            return
+        if old is not None:
+            self._remove(node_id, old)
+        self.of[node_id] = label
+        group = self.groups.get(label)
+        if group is None:
+            group = self.groups[label] = set()
+            self.version += 1
+        group.add(node_id)
+
+    def drop(self, node_id: str) -> None:
+        old = self.of.pop(node_id, None)
+        if old is not None:
+            self._remove(node_id, old)
+
+    def _remove(self, node_id: str, label: str) -> None:
+        group = self.groups[label]
+        group.discard(node_id)
+        if not group:
+            del self.groups[label]
+            self.version += 1
+
+    def rebuild(self, nodes: Mapping[str, NodeTrack]) -> None:
+        self.groups.clear()
+        self.of.clear()
+        self.version += 1
+        for node_id, n in nodes.items():
+            self.put(node_id, norm_text(n.label))
+
+    def exact(self, label: str) -> list[str]:
+        """Ids of the nodes whose normalised label is ``label``, sorted."""
+        return sorted(self.groups.get(label, ()))
+
+    def matching_labels(self, template_label: str, min_len: int) -> list[str]:
+        """The indexed labels that match a template label (:func:`_label_matches`)."""
+        key = (template_label, min_len)
+        hit = self._matching.get(key)
+        if hit is None or hit[0] != self.version:
+            labels = sorted(g for g in self.groups if _label_matches(template_label, g, min_len))
+            hit = self._matching[key] = (self.version, labels)
+        return hit[1]
+
+    def matching(self, template_label: str, min_len: int) -> list[str]:
+        """Ids of the nodes whose label matches a template label, sorted."""
+        ids: list[str] = []
+        for g in self.matching_labels(template_label, min_len):
+            ids.extend(self.groups[g])
+        ids.sort()
+        return ids
+
+
+def _labels(state: MapState, fin: FrameInput | None = None) -> _LabelIndex:
+    """The label index, brought up to date with this frame's observed nodes."""
+    index = state.label_index
+    if not isinstance(index, _LabelIndex):
+        index = state.label_index = _LabelIndex()
+    if fin is not None:
+        for fo in fin.observations:
+            node = state.nodes.get(fo.node_id) if fo.node_id else None
+            if node is not None:
+                index.put(node.node_id, norm_text(node.label))
+    if len(index.of) != len(state.nodes):
+        index.rebuild(state.nodes)
+    return index
+
+
+def note_node(state: MapState, node_id: str) -> None:
+    """Re-index a node that changed outside an observation (a merge survivor): label, template pairs."""
+    index = state.label_index
+    node = state.nodes.get(node_id)
+    if isinstance(index, _LabelIndex) and node is not None:
+        index.put(node_id, norm_text(node.label))
+    pairs = state.template_pairs
+    if isinstance(pairs, _TemplatePairs):
+        pairs.dirty.add(node_id)
+
+
+def forget_node(state: MapState, node_id: str) -> None:
+    """Drop a removed node from the label index and the template pairs."""
+    index = state.label_index
+    if isinstance(index, _LabelIndex):
+        index.drop(node_id)
+    pairs = state.template_pairs
+    if isinstance(pairs, _TemplatePairs):
+        pairs._remove(node_id)
+        pairs.dirty.discard(node_id)
+
+
 # --------------------------------------------------------------------------------------------------
 # the support ω (paper § Remote Relations)
 
@@ -130,36 +247,35 @@ def node_geom_source(state: MapState, node: NodeTrack) -> GeomSource:
     """The node's geometry source under the current poses (mapper.md §4)."""
     a = state.cfg.anchor
     ready = node.candidate_assoc_ready(
-        min_obs=a.assoc_ready_obs, min_points=a.assoc_ready_points, min_view=a.assoc_ready_view
+        min_obs=a.assoc_ready_obs,
+        min_points=a.assoc_ready_points,
+        min_view=a.assoc_ready_view,
     )
     return node.geom_source(state.poses, assoc_ready=ready)
 
 
 def _committed_nodes(state: MapState) -> set[str]:
-    """Every node with a committed edge (one pass over the edges, reused within a step)."""
-    out: set[str] = set()
-    for e in state.edges.edges():
-        if e.status is EdgeStatus.COMMITTED:
-            out.add(e.src)
-            out.add(e.dst)
-    return out
+    """Every node with a committed edge (from the edge store's index)."""
+    return state.edges.committed_nodes()
 
 
 def endpoint_maturity(state: MapState, node: NodeTrack, committed: set[str] | None = None) -> float:
     """Endpoint maturity of the tentative and template gates (mapper.md §9.3).
 
     min(1, 0.55·min(1, obs/6) + 0.35·min(1, span of observed frames/8) + 0.2·[has a committed edge]).
-    ``committed`` is :func:`_committed_nodes` of the state when the caller already has it.
+    ``committed`` is :func:`_committed_nodes` of the state when the caller already has it; without
+    it the edge store's committed-degree index answers.
     """
-    if committed is None:
-        committed = _committed_nodes(state)
+    has_committed = (
+        state.edges.has_committed(node.node_id) if committed is None else node.node_id in committed
+    )
     rc = state.cfg.remote
     frames = list(node.observed_frames)
     span = (max(frames) - min(frames)) if frames else max(0, node.last_seen_frame - node.first_seen_frame)
     value = (
         rc.endpoint_obs_w * min(1.0, node.obs_count / rc.endpoint_obs_norm)
         + rc.endpoint_span_w * min(1.0, span / rc.endpoint_span_norm)
-        + rc.endpoint_committed_w * float(node.node_id in committed)
+        + rc.endpoint_committed_w * float(has_committed)
     )
     return min(1.0, value)
 
@@ -238,7 +354,10 @@ def _update_record(
 
 
 def _edge_event(
-    edge: PersistentEdge, kind: EdgeEventKind, reason: str, status: EdgeStatus | None = None
+    edge: PersistentEdge,
+    kind: EdgeEventKind,
+    reason: str,
+    status: EdgeStatus | None = None,
 ) -> EdgeEvent:
     return EdgeEvent(
         edge_id=edge.edge_id,
@@ -299,7 +418,10 @@ def update_remote_posteriors(state: MapState, fin: FrameInput, rec: FrameRecords
     for ev in fin.remote:
         if _is_blocked(state, ev.from_label, ev.to_label):
             continue
-        fs, fd = _endpoint(state, by_det, ev.from_det), _endpoint(state, by_det, ev.to_det)
+        fs, fd = (
+            _endpoint(state, by_det, ev.from_det),
+            _endpoint(state, by_det, ev.to_det),
+        )
         if fs is None or fd is None or fs.node_id == fd.node_id:
             continue
         pair = (fs.node_id, fd.node_id)
@@ -359,7 +481,10 @@ def _record_backlog(state: MapState, fin: FrameInput) -> None:
     for ev in fin.remote:
         if _is_blocked(state, ev.from_label, ev.to_label):
             continue
-        fs, fd = _endpoint(state, by_det, ev.from_det), _endpoint(state, by_det, ev.to_det)
+        fs, fd = (
+            _endpoint(state, by_det, ev.from_det),
+            _endpoint(state, by_det, ev.to_det),
+        )
         if fs is not None and fd is not None and fs.node_id != fd.node_id:
             continue  # scored with ω by update_remote_posteriors; caching it would count the frame twice
         _push_backlog(
@@ -379,19 +504,22 @@ def _record_backlog(state: MapState, fin: FrameInput) -> None:
         )
 
 
-def _label_candidates(state: MapState, label: str) -> list[str]:
+def _label_candidates(state: MapState, label: str, index: _LabelIndex | None = None) -> list[str]:
     """Nodes with exactly this label that are stable or have enough observations (mapper.md §9.4)."""
     rc = state.cfg.remote
-    return [
-        n.node_id
-        for n in state.sorted_nodes()
-        if norm_text(n.label) == label and (n.stable or n.obs_count >= rc.backlog_min_obs)
-    ]
+    nodes = state.nodes
+    ids = (index if index is not None else _labels(state)).exact(label)
+    return [i for i in ids if nodes[i].stable or nodes[i].obs_count >= rc.backlog_min_obs]
 
 
-def _backlog_pairs(state: MapState, entry: BacklogEntry) -> list[Pair]:
-    srcs = [entry.src_node] if entry.src_node in state.nodes else _label_candidates(state, entry.src_label)
-    dsts = [entry.dst_node] if entry.dst_node in state.nodes else _label_candidates(state, entry.dst_label)
+def _backlog_pairs(
+    state: MapState,
+    entry: BacklogEntry,
+    cands: Callable[[str], list[str]] | None = None,
+) -> list[Pair]:
+    find = cands if cands is not None else (lambda label: _label_candidates(state, label))
+    srcs = [entry.src_node] if entry.src_node in state.nodes else find(entry.src_label)
+    dsts = [entry.dst_node] if entry.dst_node in state.nodes else find(entry.dst_label)
     return [(s, d) for s in srcs for d in dsts if s != d]
 
 
@@ -410,6 +538,16 @@ def resolve_backlog(state: MapState, fin: FrameInput, rec: FrameRecords) -> None
     if not (rc.enabled and rc.backlog):
         return
     _record_backlog(state, fin)
+    index = _labels(state, fin)
+    # the loop changes posteriors only, never a node, so the candidates of a label hold for the call
+    found: dict[str, list[str]] = {}
+
+    def cands(label: str) -> list[str]:
+        hit = found.get(label)
+        if hit is None:
+            hit = found[label] = _label_candidates(state, label, index)
+        return hit
+
     injected: dict[str, dict[Pair, float]] = {}
     for key in sorted(state.backlog):
         kept: list[BacklogEntry] = []
@@ -417,7 +555,7 @@ def resolve_backlog(state: MapState, fin: FrameInput, rec: FrameRecords) -> None
             if fin.frame - entry.frame > rc.backlog_ttl_frames:
                 rec.backlog_expired += 1
                 continue
-            pairs = _backlog_pairs(state, entry)
+            pairs = _backlog_pairs(state, entry, cands)
             if len(pairs) != 1:
                 kept.append(entry)
                 continue
@@ -482,12 +620,18 @@ def _write_tentative(
         del state.edges.remote[r.remote_key()]
         rec.edge_events.append(
             _edge_event(
-                r, EdgeEventKind.REMOVE, f"remote_tentative_replaced_by {edge.edge_id}", EdgeStatus.REMOVED
+                r,
+                EdgeEventKind.REMOVE,
+                f"remote_tentative_replaced_by {edge.edge_id}",
+                EdgeStatus.REMOVED,
             )
         )
     res = state.edges.upsert_remote(edge)
     if rivals:
-        kind, reason = EdgeEventKind.REPLACE, f"{edge.last_update_source} replaces {rivals[0].edge_id}"
+        kind, reason = (
+            EdgeEventKind.REPLACE,
+            f"{edge.last_update_source} replaces {rivals[0].edge_id}",
+        )
     else:
         kind, reason = EdgeEventKind.TENTATIVE, edge.last_update_source
     rec.edge_events.append(_edge_event(res.edge, kind, reason))
@@ -542,7 +686,6 @@ def refresh_tentative_remote_edges(state: MapState, fin: FrameInput, rec: FrameR
     rc = state.cfg.remote
     if not (rc.enabled and rc.tentative):
         return
-    committed = _committed_nodes(state)  # tentative writes below never change which edges are committed
     for key in sorted(state.remote_posteriors):
         post = state.remote_posteriors[key]
         c = post.core
@@ -558,9 +701,7 @@ def refresh_tentative_remote_edges(state: MapState, fin: FrameInput, rec: FrameR
         src, dst = state.nodes.get(pair[0]), state.nodes.get(pair[1])
         if src is None or dst is None:
             continue
-        if min(endpoint_maturity(state, src, committed), endpoint_maturity(state, dst, committed)) < (
-            rc.tentative_maturity
-        ):
+        if min(endpoint_maturity(state, src), endpoint_maturity(state, dst)) < rc.tentative_maturity:
             continue
         if tentative_distance_score(rc, _est_distance(src, dst)) < rc.tentative_dist:
             continue
@@ -649,7 +790,11 @@ def _update_templates(state: MapState, fin: FrameInput) -> None:
     rc = state.cfg.remote
     listed: dict[str, tuple[str, str, str, tuple[float, float]]] = {}
     for item in _template_entries(fin.frame_result):
-        src, dst, rel = item.get("from_object"), item.get("to_object"), item.get("relation", "")
+        src, dst, rel = (
+            item.get("from_object"),
+            item.get("to_object"),
+            item.get("relation", ""),
+        )
         if not isinstance(src, str) or not isinstance(dst, str) or not isinstance(rel, str):
             continue
         s, d, r = norm_text(src), norm_text(dst), norm_text(rel)
@@ -695,10 +840,23 @@ def template_spatial_score(
     """
     rc = state.cfg.remote
     if maturity is None:
-        committed = _committed_nodes(state)
-        maturity = {n.node_id: endpoint_maturity(state, n, committed) for n in (src, dst)}
+        maturity = {n.node_id: endpoint_maturity(state, n) for n in (src, dst)}
     mat = 0.5 * (maturity[src.node_id] + maturity[dst.node_id])
-    d = _est_distance(src, dst)
+    lo = frame - rc.template_covis_window + 1
+    co = len({f for f in src.observed_frames if f >= lo} & {f for f in dst.observed_frames if f >= lo})
+    view = 0.5 * (src.best_view_score + dst.best_view_score)
+    return _spatial_score(rc, template, mat, _est_distance(src, dst), co, view), mat
+
+
+def _spatial_score(
+    rc: RemoteConfig,
+    template: RemoteTemplate,
+    mat: float,
+    d: float | None,
+    co: int,
+    view: float,
+) -> float:
+    """The template spatial score from its terms (:func:`template_spatial_score`)."""
     if d is None:
         dterm = 0.0
     elif d < template.min_m:
@@ -708,16 +866,351 @@ def template_spatial_score(
     else:
         dterm = 1.0
     dterm = min(1.0, max(0.0, dterm))
-    lo = frame - rc.template_covis_window + 1
-    co = len({f for f in src.observed_frames if f >= lo} & {f for f in dst.observed_frames if f >= lo})
-    view = 0.5 * (src.best_view_score + dst.best_view_score)
-    score = (
+    return (
         rc.template_w_dist * dterm
         + rc.template_w_mat * mat
         + rc.template_w_covis * min(1.0, co / rc.template_covis_norm)
         + rc.template_w_view * min(1.0, view)
     )
-    return score, mat
+
+
+Cell = tuple[int, int, int]
+Candidate = tuple[float, str, str, str]
+
+
+class _TemplatePairs:
+    """The template candidate pairs of :func:`process_templates`, kept across frames (mapper.md §9.5).
+
+    The reference scores every (source, target) node pair of every template on every frame. A pair's
+    score depends on the two nodes (maturity, best view, world EMA centroid, observed frames), the
+    template's distance range and, through the co-observation term, the frame. A node changes only
+    when it is observed or merged, or when it gains or loses its last committed edge; and a node
+    whose observed frames all lie before the co-observation window ("cold") adds 0 co-observations
+    to any pair. So the score of a pair of two cold, unchanged nodes is constant: those pairs are
+    scored once, when the second of them turns cold, and kept (``ranked``, in candidate order, only
+    the pairs that pass the gates). Every frame scores afresh the pairs with a node observed within
+    the window ("hot"). With co-observation 0 a pair can reach ``template_spatial`` only within
+    ``reach`` of a template's maximum distance; a spatial grid of the cold nodes per label finds the
+    partners within it, so a frame costs in proportion to its hot nodes, not to the map. When the
+    weights do not allow this bound (``reach`` None) every pair is scored every frame.
+
+    Kept in ``state.template_pairs``; node changes outside an observation come from
+    :func:`note_node` / :func:`forget_node` and the edge store's committed-degree flips, and the whole
+    cache is rebuilt when the number of nodes it tracks disagrees with the node table.
+    """
+
+    def __init__(self, cfg: RemoteConfig) -> None:
+        self.cfg = cfg
+        w_fixed = cfg.template_w_mat + cfg.template_w_view
+        weights = (
+            cfg.template_w_dist,
+            cfg.template_w_mat,
+            cfg.template_w_covis,
+            cfg.template_w_view,
+        )
+        # co = 0: score ≤ w_dist·D + w_mat + w_view, so D ≥ (spatial − w_mat − w_view) / w_dist is needed
+        self.delta: float | None = None
+        if min(weights) >= 0.0 and cfg.template_w_dist > 0.0 and w_fixed < cfg.template_spatial - 1e-9:
+            self.delta = (cfg.template_spatial - w_fixed) / cfg.template_w_dist
+        self.cell_m = 2.0 * cfg.template_max_m
+        self.hot: set[str] = set()
+        self.cold: set[str] = set()
+        self.due: dict[str, int] = {}
+        self.expiry: list[tuple[int, str]] = []
+        self.grid: dict[str, dict[Cell, set[str]]] = {}
+        self.place: dict[str, tuple[str, Cell | None]] = {}
+        self.scores: dict[tuple[str, str, str], float] = {}
+        self.by_node: dict[str, set[tuple[str, str, str]]] = {}
+        self.ranked: list[Candidate] = []
+        self.built: dict[str, tuple[str, str, float, float]] = {}
+        self.dirty: set[str] = set()
+        self.frame = -(10**18)
+
+    # ---- geometry of the bound -----------------------------------------------------------------
+    def reach(self, t: RemoteTemplate) -> float | None:
+        """Distance beyond which a pair with no co-observation cannot pass (None: no such bound)."""
+        if self.delta is None:
+            return None
+        return t.max_m * (2.0 - self.delta) * (1.0 + 1e-6) + 1e-6
+
+    def _cell(self, n: NodeTrack) -> Cell | None:
+        c = n.centroid_world_est
+        if c is None:
+            return None
+        x, y, z = (float(v) for v in np.asarray(c, dtype=np.float64).reshape(3))
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return None
+        k = self.cell_m
+        return (math.floor(x / k), math.floor(y / k), math.floor(z / k))
+
+    def _near(self, labels: list[str], n: NodeTrack, reach: float) -> list[str]:
+        """Cold nodes with one of ``labels`` whose cell lies within ``reach`` of ``n``'s cell."""
+        cell = self._cell(n)
+        if cell is None:
+            return []
+        r = math.ceil(reach / self.cell_m)
+        out: list[str] = []
+        for label in labels:
+            grid = self.grid.get(label)
+            if not grid:
+                continue
+            if len(grid) <= (2 * r + 1) ** 3:
+                for (i, j, k), ids in grid.items():
+                    if abs(i - cell[0]) <= r and abs(j - cell[1]) <= r and abs(k - cell[2]) <= r:
+                        out.extend(ids)
+                continue
+            for di in range(-r, r + 1):
+                for dj in range(-r, r + 1):
+                    for dk in range(-r, r + 1):
+                        ids = grid.get((cell[0] + di, cell[1] + dj, cell[2] + dk))
+                        if ids:
+                            out.extend(ids)
+        return out
+
+    # ---- node bookkeeping -----------------------------------------------------------------------
+    def _window_lo(self, frame: int) -> int:
+        return frame - self.cfg.template_covis_window + 1
+
+    def _classify(self, state: MapState, node_id: str, frame: int, terms: _Terms) -> None:
+        """Put a node in the hot or the cold set by its observed frames (re-scoring a cold one)."""
+        self._remove(node_id)
+        n = state.nodes[node_id]
+        frames = n.observed_frames
+        last = max(frames) if frames else None
+        if last is not None and last >= self._window_lo(frame):
+            self.hot.add(node_id)
+            due = last + self.cfg.template_covis_window
+            if self.due.get(node_id) != due:
+                self.due[node_id] = due
+                heapq.heappush(self.expiry, (due, node_id))
+            return
+        self.cold.add(node_id)
+        label = norm_text(n.label)
+        cell = self._cell(n)
+        self.place[node_id] = (label, cell)
+        if cell is not None:
+            self.grid.setdefault(label, {}).setdefault(cell, set()).add(node_id)
+        self._score_cold(state, node_id, terms)
+
+    def _remove(self, node_id: str) -> None:
+        """Forget a node: its hot/cold membership, its grid cell and its cached pairs."""
+        self.hot.discard(node_id)
+        self.due.pop(node_id, None)
+        if node_id in self.cold:
+            self.cold.discard(node_id)
+            label, cell = self.place.pop(node_id)
+            if cell is not None:
+                grid = self.grid[label]
+                grid[cell].discard(node_id)
+                if not grid[cell]:
+                    del grid[cell]
+                if not grid:
+                    del self.grid[label]
+        for key in self.by_node.pop(node_id, ()):
+            self._drop_pair(key)
+
+    def _drop_pair(self, key: tuple[str, str, str]) -> None:
+        score = self.scores.pop(key, None)
+        if score is None:
+            return
+        tkey, s_id, d_id = key
+        item = (-score, tkey, s_id, d_id)
+        i = bisect.bisect_left(self.ranked, item)
+        if i < len(self.ranked) and self.ranked[i] == item:
+            del self.ranked[i]
+        for nid in (s_id, d_id):
+            keys = self.by_node.get(nid)
+            if keys is not None:
+                keys.discard(key)
+
+    def _keep_pair(self, tkey: str, s_id: str, d_id: str, score: float) -> None:
+        key = (tkey, s_id, d_id)
+        self.scores[key] = score
+        bisect.insort(self.ranked, (-score, tkey, s_id, d_id))
+        self.by_node.setdefault(s_id, set()).add(key)
+        self.by_node.setdefault(d_id, set()).add(key)
+
+    def _score_cold(self, state: MapState, node_id: str, terms: _Terms) -> None:
+        """Score a node that just turned cold against every cold partner, for every template."""
+        rc = self.cfg
+        n = state.nodes[node_id]
+        label = self.place[node_id][0]
+        index = _labels(state)
+        for tkey in self.built:
+            t = state.templates[tkey]
+            reach = self.reach(t)
+            if _label_matches(t.src_label, label, rc.template_min_substring):
+                dst_labels = index.matching_labels(t.dst_label, rc.template_min_substring)
+                partners = self._cold_partners(state, dst_labels, n, reach)
+                for d_id in partners:
+                    self._try_cold(state, t, node_id, d_id, terms)
+            if _label_matches(t.dst_label, label, rc.template_min_substring):
+                src_labels = index.matching_labels(t.src_label, rc.template_min_substring)
+                for s_id in self._cold_partners(state, src_labels, n, reach):
+                    self._try_cold(state, t, s_id, node_id, terms)
+
+    def _cold_partners(
+        self, state: MapState, labels: list[str], n: NodeTrack, reach: float | None
+    ) -> list[str]:
+        if reach is not None:
+            return self._near(labels, n, reach)
+        index = _labels(state)
+        return [i for label in labels for i in index.groups.get(label, ()) if i in self.cold]
+
+    def _try_cold(self, state: MapState, t: RemoteTemplate, s_id: str, d_id: str, terms: _Terms) -> None:
+        if s_id == d_id or (t.key, s_id, d_id) in self.scores:
+            return
+        score = _pair_score(state, self.cfg, t, s_id, d_id, terms)
+        if score is not None:
+            self._keep_pair(t.key, s_id, d_id, score)
+
+    def _build_template(self, state: MapState, t: RemoteTemplate, terms: _Terms) -> None:
+        """(Re)score every cold pair of a template."""
+        self._drop_template(t.key)
+        rc = self.cfg
+        index = _labels(state)
+        reach = self.reach(t)
+        dst_labels = index.matching_labels(t.dst_label, rc.template_min_substring)
+        for s_id in index.matching(t.src_label, rc.template_min_substring):
+            if s_id not in self.cold:
+                continue
+            for d_id in self._cold_partners(state, dst_labels, state.nodes[s_id], reach):
+                self._try_cold(state, t, s_id, d_id, terms)
+        self.built[t.key] = (t.src_label, t.dst_label, t.min_m, t.max_m)
+
+    def _drop_template(self, tkey: str) -> None:
+        self.built.pop(tkey, None)
+        for key in [k for k in self.scores if k[0] == tkey]:
+            self._drop_pair(key)
+
+    def rebuild(self, state: MapState, frame: int, terms: _Terms) -> None:
+        """Forget everything and classify every node (templates are scored again by :meth:`sync`)."""
+        self.__init__(self.cfg)  # type: ignore[misc]
+        for node_id in sorted(state.nodes):
+            self._classify(state, node_id, frame, terms)
+
+    def sync(self, state: MapState, fin: FrameInput, terms: _Terms) -> None:
+        """Bring the hot/cold split, the grid and the cold pairs up to ``fin.frame``."""
+        frame = fin.frame
+        blocked = blocked_labels(state.cfg.skip_labels)
+        live = {
+            k: t
+            for k, t in state.templates.items()
+            if norm_text(t.src_label) not in blocked and norm_text(t.dst_label) not in blocked
+        }
+        for tkey in [k for k in self.built if k not in live]:
+            self._drop_template(tkey)
+        self.dirty |= state.edges.take_committed_flips()
+        if frame >= self.frame:
+            observed = {fo.node_id for fo in fin.observations if fo.node_id and fo.node_id in state.nodes}
+            for node_id in sorted(observed | {d for d in self.dirty if d in state.nodes}):
+                self._classify(state, node_id, frame, terms)
+            self.dirty.clear()
+        if frame < self.frame or len(self.hot) + len(self.cold) != len(state.nodes):
+            # frames went back, or nodes came or went outside the tracked paths: start over
+            self.rebuild(state, frame, terms)
+        self.frame = frame
+        lo = self._window_lo(frame)
+        while self.expiry and self.expiry[0][0] <= frame:
+            due, node_id = heapq.heappop(self.expiry)
+            if self.due.get(node_id) != due or node_id not in self.hot:
+                continue
+            frames = state.nodes[node_id].observed_frames
+            if not frames or max(frames) < lo:
+                self._classify(state, node_id, frame, terms)
+        for tkey in sorted(live):
+            t = live[tkey]
+            if self.built.get(tkey) != (t.src_label, t.dst_label, t.min_m, t.max_m):
+                self._build_template(state, t, terms)
+
+    # ---- this frame's candidates ----------------------------------------------------------------
+    def candidates(self, state: MapState, fin: FrameInput, index: _LabelIndex) -> list[Candidate]:
+        """Every candidate (score, template, source, target) of the frame, best first (up to top-k)."""
+        rc = self.cfg
+        terms = _Terms(fin.frame - rc.template_covis_window + 1)
+        self.sync(state, fin, terms)
+        out: list[Candidate] = list(self.ranked[: rc.template_top_k])
+        out = [(-c[0], c[1], c[2], c[3]) for c in out]
+        hot = self.hot
+        for tkey in sorted(self.built):
+            t = state.templates[tkey]
+            reach = self.reach(t)
+            src_labels = index.matching_labels(t.src_label, rc.template_min_substring)
+            dst_labels = index.matching_labels(t.dst_label, rc.template_min_substring)
+            hot_src = [i for label in src_labels for i in index.groups.get(label, ()) if i in hot]
+            hot_dst = [i for label in dst_labels for i in index.groups.get(label, ()) if i in hot]
+            for s_id in hot_src:
+                for d_id in hot_dst:
+                    self._fresh(state, t, s_id, d_id, terms, out)
+                for d_id in self._cold_partners(state, dst_labels, state.nodes[s_id], reach):
+                    self._fresh(state, t, s_id, d_id, terms, out)
+            for d_id in hot_dst:
+                for s_id in self._cold_partners(state, src_labels, state.nodes[d_id], reach):
+                    self._fresh(state, t, s_id, d_id, terms, out)
+        return out
+
+    def _fresh(
+        self,
+        state: MapState,
+        t: RemoteTemplate,
+        s_id: str,
+        d_id: str,
+        terms: _Terms,
+        out: list[Candidate],
+    ) -> None:
+        if s_id == d_id:
+            return
+        score = _pair_score(state, self.cfg, t, s_id, d_id, terms)
+        if score is not None:
+            out.append((score, t.key, s_id, d_id))
+
+
+class _Terms:
+    """Per-node terms of :func:`template_spatial_score` for one frame (window start ``lo``)."""
+
+    def __init__(self, lo: int) -> None:
+        self.lo = lo
+        self.memo: dict[str, tuple[float, set[int], float, np.ndarray | None]] = {}
+
+    def get(self, state: MapState, node_id: str) -> tuple[float, set[int], float, np.ndarray | None]:
+        hit = self.memo.get(node_id)
+        if hit is None:
+            n = state.nodes[node_id]
+            c = None if n.centroid_world_est is None else np.asarray(n.centroid_world_est)
+            recent = {f for f in n.observed_frames if f >= self.lo}
+            hit = self.memo[node_id] = (
+                endpoint_maturity(state, n),
+                recent,
+                n.best_view_score,
+                c,
+            )
+        return hit
+
+
+def _pair_score(
+    state: MapState,
+    rc: RemoteConfig,
+    t: RemoteTemplate,
+    s_id: str,
+    d_id: str,
+    terms: _Terms,
+) -> float | None:
+    """The spatial score of a template pair when it passes both gates, else None.
+
+    The same operations as :func:`template_spatial_score` on the memoised node terms.
+    """
+    m_s, f_s, v_s, c_s = terms.get(state, s_id)
+    m_d, f_d, v_d, c_d = terms.get(state, d_id)
+    mat = 0.5 * (m_s + m_d)
+    if mat < rc.template_maturity:
+        return None
+    dist: float | None = None
+    if c_s is not None and c_d is not None:
+        dist = float(np.linalg.norm(c_s - c_d))
+        if not math.isfinite(dist):
+            dist = None
+    score = _spatial_score(rc, t, mat, dist, len(f_s & f_d), 0.5 * (v_s + v_d))
+    return score if score >= rc.template_spatial else None
 
 
 def process_templates(state: MapState, fin: FrameInput, rec: FrameRecords) -> None:
@@ -742,35 +1235,11 @@ def process_templates(state: MapState, fin: FrameInput, rec: FrameRecords) -> No
     if not (rc.enabled and rc.templates):
         return
     _update_templates(state, fin)
-    nodes = state.sorted_nodes()
-    by_label: dict[str, list[NodeTrack]] = {}
-    for n in nodes:
-        by_label.setdefault(n.label, []).append(n)
-    committed = _committed_nodes(state)
-    maturity: dict[str, float] = {}
-
-    def matching(label: str) -> list[NodeTrack]:
-        hit = [lb for lb in by_label if _label_matches(label, lb, rc.template_min_substring)]
-        return sorted((n for lb in hit for n in by_label[lb]), key=lambda n: n.node_id)
-
-    cands: list[tuple[float, str, str, str]] = []
-    for tkey in sorted(state.templates):
-        t = state.templates[tkey]
-        if _is_blocked(state, t.src_label, t.dst_label):
-            continue
-        srcs = matching(t.src_label)
-        dsts = matching(t.dst_label)
-        for n in (*srcs, *dsts):
-            if n.node_id not in maturity:
-                maturity[n.node_id] = endpoint_maturity(state, n, committed)
-        for s in srcs:
-            for d in dsts:
-                if s.node_id == d.node_id:
-                    continue
-                score, mat = template_spatial_score(state, t, s, d, fin.frame, maturity)
-                if mat < rc.template_maturity or score < rc.template_spatial:
-                    continue
-                cands.append((score, tkey, s.node_id, d.node_id))
+    index = _labels(state, fin)
+    pairs = state.template_pairs
+    if not isinstance(pairs, _TemplatePairs) or pairs.cfg is not rc:
+        pairs = state.template_pairs = _TemplatePairs(rc)
+    cands = pairs.candidates(state, fin, index)
     cands.sort(key=lambda c: (-c[0], c[1], c[2], c[3]))
     priors: dict[str, dict[Pair, float]] = {}
     for score, tkey, s_id, d_id in cands[: rc.template_top_k]:

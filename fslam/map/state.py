@@ -138,6 +138,18 @@ class MapState:
         scene_locked: The scene lock was seen.
         assoc_index: Association's node-geometry index (a cache owned by :mod:`fslam.map.association`;
             it never changes a decision).
+        local_children: The frame input and its matched U/C children with their candidate parents (a
+            per-frame cache owned by :mod:`fslam.map.local_edges`).
+        local_fresh: Per child with a local posterior, an upper bound of the newest frame among its
+            support frames and stored evidence (an index kept by :mod:`fslam.map.local_edges`).
+        local_live: The children whose ``local_fresh`` may still be within the TTL of the current frame.
+        local_commits: Per child, the last decision of the stable commit and what could change it (an
+            index owned by :mod:`fslam.map.local_edges`).
+        label_index: Normalised label → node ids (an index owned by :mod:`fslam.map.remote`).
+        snapshot_cache: The last snapshot's messages, reused where unchanged (owned by
+            :mod:`fslam.map.readout`).
+        template_pairs: The remote template candidate pairs kept across frames (owned by
+            :mod:`fslam.map.remote`).
     """
 
     cfg: MapConfig
@@ -157,6 +169,13 @@ class MapState:
     last_frame: int = -1
     scene_locked: bool = False
     assoc_index: Any = None
+    local_children: tuple[FrameInput, Any] | None = None
+    local_fresh: dict[str, int] = field(default_factory=dict)
+    local_live: set[str] = field(default_factory=set)
+    local_commits: Any = None
+    label_index: Any = None
+    snapshot_cache: Any = None
+    template_pairs: Any = None
 
     def sorted_nodes(self) -> list[NodeTrack]:
         """Nodes in id order (every iteration over nodes uses this order, for determinism)."""
