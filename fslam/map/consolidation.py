@@ -22,7 +22,6 @@ from fslam.map.posterior import PosteriorCore
 from fslam.map.remote import (
     blocked_labels,
     forget_node,
-    node_geom_source,
     norm_text,
     note_node,
 )
@@ -79,7 +78,7 @@ def node_quality(state: MapState, node: NodeTrack) -> float:
         GeomSource.CANDIDATE_ANCHOR: cc.quality_candidate,
         GeomSource.WORLD_BBOX: cc.quality_world_bbox,
         GeomSource.WORLD_CENTROID: cc.quality_world_centroid,
-    }.get(node_geom_source(state, node), 0.0)
+    }.get(state.geom_source(node), 0.0)
     cap = cc.quality_points_cap
     primary = node.anchor.n_points if node.anchor is not None else 0
     fused = len(node.anchor.points) if node.anchor is not None and node.fused else 0

@@ -1003,11 +1003,7 @@ def _sibling_risk(state: MapState, cfg: LocalConfig, cid: str, p: str) -> tuple[
 
 
 def _readout(state: MapState, t: NodeTrack) -> tuple[np.ndarray | None, tuple[np.ndarray, np.ndarray] | None]:
-    a = state.cfg.anchor
-    ready = t.candidate_assoc_ready(
-        min_obs=a.assoc_ready_obs, min_points=a.assoc_ready_points, min_view=a.assoc_ready_view
-    )
-    src = t.geom_source(state.poses, assoc_ready=ready)
+    src = state.geom_source(t)
     return t.predict_centroid_world(state.poses, src), t.world_box(state.poses, src)
 
 

@@ -29,18 +29,9 @@ from fslam.msgs import (
     SnapshotNode,
 )
 
-__all__ = ["graphlets", "keyframe_signature", "node_geom_source", "snapshot"]
+__all__ = ["graphlets", "keyframe_signature", "snapshot"]
 
 _NAN3 = (math.nan, math.nan, math.nan)
-
-
-def node_geom_source(state: MapState, node: NodeTrack) -> GeomSource:
-    """The node's geometry source under the current poses and the config's assoc-ready rule."""
-    a = state.cfg.anchor
-    ready = node.candidate_assoc_ready(
-        min_obs=a.assoc_ready_obs, min_points=a.assoc_ready_points, min_view=a.assoc_ready_view
-    )
-    return node.geom_source(state.poses, assoc_ready=ready)
 
 
 def _t3(v: np.ndarray | None) -> tuple[float, float, float]:
@@ -76,7 +67,7 @@ def _world_readout(
 
 
 def _snapshot_node(state: MapState, node: NodeTrack, cache: _SnapshotCache | None = None) -> SnapshotNode:
-    source = node_geom_source(state, node)
+    source = state.geom_source(node)
     anchored = node.stable and node.anchor is not None and node.anchor.kf_id in state.poses
     g = node.anchor if anchored else None
     centroid, box = _world_readout(state, node, source)

@@ -42,7 +42,6 @@ from fslam.msgs import (
     EdgeRetention,
     EdgeStatus,
     EdgeType,
-    GeomSource,
     RemoteEvidence,
     RemotePosteriorUpdate,
 )
@@ -53,7 +52,6 @@ __all__ = [
     "distance_prior",
     "endpoint_maturity",
     "forget_node",
-    "node_geom_source",
     "norm_text",
     "note_node",
     "process_templates",
@@ -243,17 +241,6 @@ def remote_support(
     )
 
 
-def node_geom_source(state: MapState, node: NodeTrack) -> GeomSource:
-    """The node's geometry source under the current poses (mapper.md §4)."""
-    a = state.cfg.anchor
-    ready = node.candidate_assoc_ready(
-        min_obs=a.assoc_ready_obs,
-        min_points=a.assoc_ready_points,
-        min_view=a.assoc_ready_view,
-    )
-    return node.geom_source(state.poses, assoc_ready=ready)
-
-
 def _committed_nodes(state: MapState) -> set[str]:
     """Every node with a committed edge (from the edge store's index)."""
     return state.edges.committed_nodes()
@@ -432,8 +419,8 @@ def update_remote_posteriors(state: MapState, fin: FrameInput, rec: FrameRecords
             s_src=ev.from_score,
             s_dst=ev.to_score,
             covisible=pair[0] in seen and pair[1] in seen,
-            m_src=geom_maturity(node_geom_source(state, state.nodes[pair[0]])),
-            m_dst=geom_maturity(node_geom_source(state, state.nodes[pair[1]])),
+            m_src=geom_maturity(state.geom_source(state.nodes[pair[0]])),
+            m_dst=geom_maturity(state.geom_source(state.nodes[pair[1]])),
             dist_m=d if math.isfinite(d) else None,
         )
         key = relation_key(ev.from_label, ev.relation_text, ev.to_label)

@@ -22,6 +22,7 @@ from fslam.msgs import (
     AssociationRecord,
     CameraIntrinsics,
     EdgeEvent,
+    GeomSource,
     LocalPosteriorUpdate,
     NodeEvent,
     OcuChain,
@@ -176,6 +177,14 @@ class MapState:
     label_index: Any = None
     snapshot_cache: Any = None
     template_pairs: Any = None
+
+    def geom_source(self, node: NodeTrack) -> GeomSource:
+        """A node's geometry source under the current poses and the config's assoc-ready rule (§4)."""
+        a = self.cfg.anchor
+        ready = node.candidate_assoc_ready(
+            min_obs=a.assoc_ready_obs, min_points=a.assoc_ready_points, min_view=a.assoc_ready_view
+        )
+        return node.geom_source(self.poses, assoc_ready=ready)
 
     def sorted_nodes(self) -> list[NodeTrack]:
         """Nodes in id order (every iteration over nodes uses this order, for determinism)."""
