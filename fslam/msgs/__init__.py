@@ -24,7 +24,16 @@ from fslam.msgs.lift import (
     RelationEvidence,
     RemoteEvidence,
 )
-from fslam.msgs.loop import CandidateStream, LoopCandidate, LoopCandidates, Verification, VerificationResult
+from fslam.msgs.loop import (
+    CandidateStream,
+    GraphletMatch,
+    LoopCandidate,
+    LoopCandidates,
+    TopologyCandidate,
+    TopologyRetrieval,
+    Verification,
+    VerificationResult,
+)
 from fslam.msgs.mapper import (
     AssocGate,
     AssociationBlock,
@@ -100,6 +109,7 @@ __all__ = [
     "FrameTick",
     "GeomSource",
     "GraphSnapshot",
+    "GraphletMatch",
     "GroundTruthMasks",
     "GroundTruthScene",
     "KeyframeFeatures",
@@ -137,6 +147,8 @@ __all__ = [
     "SnapshotNode",
     "StageTiming",
     "Tags",
+    "TopologyCandidate",
+    "TopologyRetrieval",
     "TrackStatus",
     "TrackingResult",
     "Value",

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fslam.msgs.base import Value, message
+from fslam.msgs.loop import CandidateStream
 
 __all__ = ["LoopGateDecision", "LoopGateSet", "PoseUpdate"]
 
@@ -58,6 +59,7 @@ class LoopGateDecision(Value):
         trans_discrepancy_m: Translation between the measured and the currently estimated relative pose.
         rot_discrepancy_rad: Rotation between them.
         path_m: Odometry path length between the two keyframes (the drift budget scales with it).
+        streams: The streams that proposed the loop (``Verification.streams``; v2, empty in v1 logs).
     """
 
     kf_query: int
@@ -67,12 +69,13 @@ class LoopGateDecision(Value):
     trans_discrepancy_m: float
     rot_discrepancy_rad: float
     path_m: float
+    streams: tuple[CandidateStream, ...] = ()
 
 
-@message(version=1)
+@message(version=2)
 @dataclass(frozen=True, eq=False)
 class LoopGateSet(Value):
-    """The gate decisions on the verified loops of a keyframe (on ``/optimize/loops``)."""
+    """The gate decisions on the verified loops of a keyframe (on ``/optimize/loops``; v2: ``streams``)."""
 
     frame: int
     stamp_ns: int

@@ -16,6 +16,7 @@ import numpy as np
 from fslam.config import check_range, setting
 from fslam.geom.se3 import inv_T, rotation_angle_rad
 from fslam.msgs import (
+    CandidateStream,
     LoopGateDecision,
     LoopGateSet,
     PoseUpdate,
@@ -62,7 +63,9 @@ class OptimizeStage:
         self.loop_pairs: list[tuple[int, int]] = []
         self.path_m: dict[int, float] = {}
 
-    def _gate(self, kf_a: int, kf_b: int, T_a_b: np.ndarray) -> LoopGateDecision:
+    def _gate(
+        self, kf_a: int, kf_b: int, T_a_b: np.ndarray, streams: tuple[CandidateStream, ...]
+    ) -> LoopGateDecision:
         est = inv_T(self.graph.pose_estimate(kf_a)) @ self.graph.pose_estimate(kf_b)
         E = inv_T(est) @ T_a_b
         dt = float(np.linalg.norm(E[:3, 3]))
@@ -73,13 +76,13 @@ class OptimizeStage:
         max_r = c.gate_rot_rad + c.gate_rot_per_m * path
         if c.loop_gate and dt > max_t:
             return LoopGateDecision(
-                kf_a, kf_b, False, f"translation {dt:.2f} m > {max_t:.2f} m", dt, dr, path
+                kf_a, kf_b, False, f"translation {dt:.2f} m > {max_t:.2f} m", dt, dr, path, streams
             )
         if c.loop_gate and dr > max_r:
             return LoopGateDecision(
-                kf_a, kf_b, False, f"rotation {dr:.3f} rad > {max_r:.3f} rad", dt, dr, path
+                kf_a, kf_b, False, f"rotation {dr:.3f} rad > {max_r:.3f} rad", dt, dr, path, streams
             )
-        return LoopGateDecision(kf_a, kf_b, True, "added", dt, dr, path)
+        return LoopGateDecision(kf_a, kf_b, True, "added", dt, dr, path, streams)
 
     def step(self, ctx: StageContext) -> Mapping[str, Any]:
         track: TrackingResult = ctx.inputs["/track/result"]
@@ -96,7 +99,7 @@ class OptimizeStage:
         if ver is not None:
             for v in ver.results:
                 if v.accepted:
-                    d = self._gate(v.kf_query, v.kf_match, v.T_query_match)
+                    d = self._gate(v.kf_query, v.kf_match, v.T_query_match, v.streams)
                     decisions.append(d)
                     if d.added:
                         self.graph.add_loop(v.kf_query, v.kf_match, v.T_query_match)
