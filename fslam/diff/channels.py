@@ -1,7 +1,9 @@
 """Channel-by-channel diff of two logs (overlays resolved): the first differing frame per channel.
 
 Messages are compared byte for byte together with their frame index and log time; channel schemas
-are compared too. Wall-clock ``/<stage>/timing`` channels are ignored by default.
+are compared too. A channel that both logs read from the same physical file (an overlay and its
+parent share every channel the overlay did not recompute) is identical without being read.
+Wall-clock ``/<stage>/timing`` channels are ignored by default.
 """
 
 from __future__ import annotations
@@ -116,6 +118,20 @@ def _compare(a: list[tuple[int, int, bytes]], b: list[tuple[int, int, bytes]]) -
     return None, ""
 
 
+def _same_channel(x: ChannelInfo, y: ChannelInfo) -> bool:
+    """Both logs resolve the channel to one physical file (so its messages are the same bytes)."""
+    try:
+        same_file = x.path.resolve() == y.path.resolve()
+    except OSError:
+        return False
+    return same_file and (x.schema_name, x.schema_data, x.message_encoding, x.count) == (
+        y.schema_name,
+        y.schema_data,
+        y.message_encoding,
+        y.count,
+    )
+
+
 def diff_logs(a: Log, b: Log, *, ignore: Sequence[str] = DEFAULT_IGNORE) -> DiffResult:
     """Compare two logs channel by channel.
 
@@ -130,10 +146,17 @@ def diff_logs(a: Log, b: Log, *, ignore: Sequence[str] = DEFAULT_IGNORE) -> Diff
 
     ca: dict[str, ChannelInfo] = {c.topic: c for c in a.channels() if keep(c.topic)}
     cb: dict[str, ChannelInfo] = {c.topic: c for c in b.channels() if keep(c.topic)}
-    fa = _fingerprints(a, sorted(ca))
-    fb = _fingerprints(b, sorted(cb))
+    # a channel both logs read from the same file (an overlay and its parent) is the same channel
+    shared = {t for t in set(ca) & set(cb) if _same_channel(ca[t], cb[t])}
+    fa = _fingerprints(a, sorted(set(ca) - shared))
+    fb = _fingerprints(b, sorted(set(cb) - shared))
     results: list[ChannelDiff] = []
     for topic in sorted(set(ca) | set(cb)):
+        if topic in shared:
+            results.append(
+                ChannelDiff(topic, ChannelStatus.IDENTICAL, ca[topic].count, cb[topic].count, None, "")
+            )
+            continue
         if topic not in cb:
             first = fa[topic][0][0] if fa[topic] else None
             results.append(ChannelDiff(topic, ChannelStatus.ONLY_A, len(fa[topic]), 0, first, "missing in B"))
