@@ -1,4 +1,4 @@
-"""The ``fslam`` command line: record, replay, info, repair, diff, view, demo, bench.
+"""The ``fslam`` command line: record, replay, info, repair, diff, why, view, demo, eval, export, config, bench.
 
 Known errors (:class:`~fslam.errors.FslamError`) become one line on stderr and exit code 1 (``diff``
 uses 2 for errors, since 1 means "different"); usage errors exit 2.
@@ -7,6 +7,7 @@ uses 2 for errors, since 1 means "different"); usage errors exit 2.
 from __future__ import annotations
 
 import contextlib
+import enum
 import json
 import sys
 from collections.abc import Callable, Iterator
@@ -300,45 +301,158 @@ def repair(
 def diff(
     a: Annotated[Path, typer.Argument(help="First log.")],
     b: Annotated[Path, typer.Argument(help="Second log.")],
-    json_: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    json_: Annotated[bool, typer.Option("--json", help="Machine-readable output (docs/inspect.md).")] = False,
     ignore: Annotated[
         list[str] | None,
         typer.Option("--ignore", help="Topic pattern to skip (repeatable; default /*/timing)."),
     ] = None,
+    at_frame: Annotated[
+        int | None,
+        typer.Option("--at-frame", help="Compare the graphs of the last snapshots at or before frame N."),
+    ] = None,
+    match: Annotated[
+        str,
+        typer.Option(
+            "--match",
+            help="Node correspondence: auto (lineage ids for replays, else geometry), lineage or geometry.",
+        ),
+    ] = "auto",
+    match_dist: Annotated[
+        float,
+        typer.Option("--match-dist", help="Geometric correspondence gate: metres between world centroids."),
+    ] = 0.3,
+    tol: Annotated[
+        float, typer.Option("--tol", help="A matched node's geometry changed beyond this many metres.")
+    ] = 0.05,
+    limit: Annotated[
+        int, typer.Option("--limit", help="Rows per table of changes (the JSON is always complete).")
+    ] = 20,
+    no_metrics: Annotated[
+        bool, typer.Option("--no-metrics", help="Skip the metric deltas (no evaluation of either run).")
+    ] = False,
 ) -> None:
-    """Compare two logs channel by channel: the first differing frame per channel.
+    """Compare two runs: channels, the graph, the first divergent decision, and metric deltas.
+
+    [bold]Channels[/]: the first differing frame per channel (byte for byte). [bold]Graph[/]: the final
+    (or `--at-frame`) graphs, nodes matched by lineage id when one run is a replay of the other, else by
+    label and world centroid (`--match-dist`); nodes and edges added, removed or changed (label, role,
+    parent, stable, geometry beyond `--tol`; edge status, retention and texts). [bold]Decisions[/]: the
+    first association, birth, anchor, promotion, merge, deletion, edge or remote commit, or loop decision
+    that differs, with both runs' score terms, and the config keys that differ. [bold]Metrics[/]: ATE and
+    node / triplet Recall@K of both runs where ground truth exists.
 
     Exit 0 when identical, 1 when different, 2 on error.
 
-    [bold]Example[/]
+    [bold]Examples[/]
 
-      fslam diff run.mcap replay.mcap --json
+      fslam diff run.mcap replay.mcap
+
+      fslam diff run.mcap ablation.mcap --at-frame 120 --limit 50
+
+      fslam diff seed0.mcap seed1.mcap --match geometry --match-dist 0.2 --json
     """
-    from fslam.diff import diff_logs
+    from fslam.diff import GraphDiffConfig, MatchMode, diff_runs
     from fslam.diff.channels import DEFAULT_IGNORE
+    from fslam.diff.errors import DiffError
+    from fslam.diff.render import diff_renderables
     from fslam.log import open_log
 
     try:
-        result = diff_logs(open_log(a), open_log(b), ignore=tuple(ignore) if ignore else DEFAULT_IGNORE)
+        try:
+            mode = MatchMode(match)
+        except ValueError:
+            raise DiffError(
+                f"--match {match!r}: expected one of {', '.join(m.value for m in MatchMode)}"
+            ) from None
+        if limit < 0:
+            raise DiffError(f"--limit {limit}: must be at least 0")
+        graph_cfg = GraphDiffConfig(match=mode, match_dist_m=match_dist, tol_m=tol, at_frame=at_frame)
+        result = diff_runs(
+            open_log(a),
+            open_log(b),
+            ignore=tuple(ignore) if ignore else DEFAULT_IGNORE,
+            graph=graph_cfg,
+            metrics=not no_metrics,
+        )
     except FslamError as exc:
         raise _fail(exc, code=2) from None
     if json_:
-        out.print_json(json.dumps(result.to_json()))
-    elif result.identical:
-        out.print(f"identical: {len(result.channels)} channels")
+        out.print_json(json.dumps(result.to_json(), allow_nan=False))
     else:
-        out.print(
-            f"different: {len(result.differing())} of {len(result.channels)} channels, first at frame {result.first_frame}"
-        )
-        table = Table(show_edge=False, pad_edge=False)
-        for col in ("topic", "status", "first frame", "A", "B", "what"):
-            table.add_column(col)
-        for c in result.differing():
-            table.add_row(
-                c.topic, c.status.value, str(c.first_frame), str(c.count_a), str(c.count_b), c.reason
-            )
-        out.print(table)
+        from rich.measure import Measurement
+
+        unbounded = out.options.update_width(1 << 16)
+        for part in diff_renderables(result, limit=limit):
+            needed = Measurement.get(out, unbounded, part).maximum
+            if needed <= out.width:
+                out.print(part)
+            else:  # never squash a table's numbers into ellipses: print it at its natural width
+                Console(file=out.file, width=needed, highlight=False, soft_wrap=True).print(part)
     raise typer.Exit(0 if result.identical else 1)
+
+
+class _WhyKind(enum.StrEnum):
+    NODE = "node"
+    LOOP = "loop"
+
+
+@app.command()
+def why(
+    log: Annotated[Path, typer.Argument(help="The log (overlays resolved).")],
+    kind: Annotated[_WhyKind, typer.Argument(help="node or loop.")],
+    ident: Annotated[
+        str, typer.Argument(metavar="ID", help="Node lineage id (node) or query keyframe id (loop).")
+    ],
+    json_: Annotated[bool, typer.Option("--json", help="Machine-readable output (docs/inspect.md).")] = False,
+    all_rows: Annotated[
+        bool, typer.Option("--all", help="node: list every gated association row (default: grouped by gate).")
+    ] = False,
+) -> None:
+    """Why a node or a loop decision is the way it is, read back from the log's decision channels.
+
+    [bold]node ID[/]: the birth observation, every association row the node was a candidate of (won, lost
+    or gated: every term, the winner, the competitors), anchor events, merges, deletion, its edges with
+    their commit reasons, and its edge and remote posteriors over time.
+
+    [bold]loop KF[/]: the query keyframe's candidates by stream, their verification, the consistency gate
+    and the pose update that the accepted loops produced.
+
+    Tables are printed at their full width (page wide ones with `less -S`).
+
+    [bold]Examples[/]
+
+      fslam why run.mcap node U-000123-04
+
+      fslam why run.mcap node U-000123-04 --all | less -S
+
+      fslam why run.mcap loop 42 --json
+    """
+    from fslam.inspect import LoopHistory, loop_history, node_history
+    from fslam.inspect.render import loop_renderables, node_renderables
+    from fslam.log import open_log
+
+    kf = -1
+    if kind is _WhyKind.LOOP:
+        try:
+            kf = int(ident)
+        except ValueError:
+            raise typer.BadParameter(f"{ident!r}: a keyframe id is an integer", param_hint="ID") from None
+    try:
+        opened = open_log(log)
+        history = loop_history(opened, kf) if kind is _WhyKind.LOOP else node_history(opened, ident)
+    except FslamError as exc:
+        raise _fail(exc) from None
+    if json_:  # written directly: rich's print_json takes seconds on the megabyte history of a busy node
+        typer.echo(json.dumps(history.to_dict(), indent=2, allow_nan=False))
+        return
+    if isinstance(history, LoopHistory):
+        parts = loop_renderables(history)
+    else:
+        parts = node_renderables(history, all_rows=all_rows)
+    # Printed at the tables' natural width (never squashed into ellipses); page wide ones with less -S.
+    wide = Console(file=out.file, width=max(out.width, 1 << 14), highlight=False, soft_wrap=True)
+    for part in parts:
+        wide.print(part)
 
 
 @app.command()
@@ -594,11 +708,18 @@ def bench(
     suite: Annotated[
         str,
         typer.Argument(
-            help="Suite: log, geometry, world, synthetic, quick, eval, or a suite TOML (benchmarks/suites/<name>.toml or a path)."
+            help="Suite: log, geometry, world, synthetic, quick, eval, mapper, or a suite TOML (benchmarks/suites/<name>.toml or a path)."
         ),
     ],
     out_dir: Annotated[Path, typer.Option("--out", help="Results directory.")] = Path("benchmarks/results"),
     quick: Annotated[bool, typer.Option("--quick", help="Fewer frames and repetitions (smoke run).")] = False,
+    part: Annotated[
+        str,
+        typer.Option(
+            "--part",
+            help="mapper only: all; quality (part 1 alone); speed (part 2 alone, keeping part 1 of the results.json in --out).",
+        ),
+    ] = "all",
 ) -> None:
     """Run a benchmark suite and write its results (README.md tables, results.json, plots) under --out/<suite>/.
 
@@ -609,6 +730,8 @@ def bench(
       fslam bench synthetic
 
       fslam bench benchmarks/suites/quick.toml --out /tmp/bench
+
+      fslam bench mapper --part speed
     """
     from fslam.bench import run_suite
 
@@ -618,7 +741,7 @@ def bench(
             def progress(done: int, total: int | None, label: str = "") -> None:
                 update(done, total)
 
-            path = run_suite(suite, out_dir, quick=quick, say=out.print, progress=progress)
+            path = run_suite(suite, out_dir, quick=quick, say=out.print, progress=progress, part=part)
     except FslamError as exc:
         raise _fail(exc) from None
     out.print(f"results in {path}")
