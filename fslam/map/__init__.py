@@ -6,6 +6,7 @@ One module per concern: :mod:`~fslam.map.nodes` (node state and its readout unde
 :mod:`~fslam.map.local_edges` (the temporal edge posterior and graph commitment),
 :mod:`~fslam.map.remote` (remote relations), :mod:`~fslam.map.consolidation` (duplicates and purges),
 :mod:`~fslam.map.graph` (the persistent edges and the O-C-U hierarchy), :mod:`~fslam.map.readout`
-(snapshots, O-U collapse, keyframe signatures) and :mod:`~fslam.map.mapper` (the per-frame, per-keyframe
-and end-of-run schedule).
+(snapshots, O-U collapse, keyframe signatures), the reference's optional :mod:`~fslam.map.cabinet`
+(cabinet aggregation) and :mod:`~fslam.map.final_adjust` (final adjustments), both off by default, and
+:mod:`~fslam.map.mapper` (the per-frame, per-keyframe and end-of-run schedule).
 """

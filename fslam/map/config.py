@@ -18,8 +18,10 @@ __all__ = [
     "AnchorConfig",
     "AssocConfig",
     "AssocMode",
+    "CabinetConfig",
     "ConsolidationConfig",
     "EvidenceMode",
+    "FinalAdjustConfig",
     "LocalConfig",
     "MapConfig",
     "PerRole",
@@ -462,6 +464,127 @@ class ConsolidationConfig:
 
 
 @dataclass(frozen=True)
+class CabinetConfig:
+    """Cabinet aggregation (not in the paper; mapper.md §11). Off, as the reference's policy default.
+
+    The reference's ``main.py`` turns it on. Door and drawer carriers that no other object claims are
+    grouped by front adjacency on their world boxes, seeded by the frame's cabinet detections, and
+    each group with a committed seeded member becomes an aggregate cabinet node whose members are
+    committed "part of" it.
+    """
+
+    enabled: bool = setting(
+        False, "Aggregate door / drawer carriers into cabinet nodes (reference main.py: on)."
+    )
+    labels: tuple[str, ...] = setting(
+        ("cabinet", "cupboard", "cabinetry"),
+        "Cabinet labels: the frame trigger, the seed boxes and cabinet claims (reference: cabinet).",
+    )
+    member_labels: tuple[str, ...] = setting(("door", "drawer"), "Carrier labels that can be members.")
+    door_labels: tuple[str, ...] = setting(("door",), "Member labels that need validated plane support.")
+    seed_contain: float = setting(0.6, "Seed: the member's 2D box lies this much inside a cabinet box.")
+    claim_mask: float = setting(0.6, "Claim: a current O-C mask containment at least this is strong.")
+    claim_box: float = setting(0.5, "Claim: a current O-C box containment at least this is strong.")
+    claim_min_support: int = setting(
+        2, "Claim: a confident posterior parent has at least this many support frames."
+    )
+    claim_recent_frames: int = setting(
+        3, "Claim: window (frames) of the confident posterior's recent support."
+    )
+    claim_min_recent: int = setting(
+        2, "Claim: support frames of a confident posterior parent within that window."
+    )
+    claim_max_switches: int = setting(
+        1, "Claim: most top-1 switches (last 4 updates) of a confident posterior."
+    )
+    depth_axis: int = setting(2, "World axis read as depth by the adjacency test (reference: z, §17.8).")
+    depth_overlap_m: float = setting(
+        0.03, "Adjacency: depth overlap ≥ min(this, depth_overlap_frac × smaller depth extent) (m)."
+    )
+    depth_overlap_frac: float = setting(
+        0.25, "Adjacency: fraction of the smaller depth extent in the depth-overlap test."
+    )
+    depth_gap_m: float = setting(0.01, "Adjacency: maximum depth gap (m).")
+    planar_overlap_m: float = setting(
+        0.05, "Adjacency: planar overlap ≥ min(this, planar_overlap_frac × smaller extent) (m)."
+    )
+    planar_overlap_frac: float = setting(
+        0.25, "Adjacency: fraction of the smaller planar extent in the planar-overlap test."
+    )
+    planar_gap_m: float = setting(0.025, "Adjacency: maximum gap on the other planar axis (m).")
+    normal_min_quality: float = setting(
+        0.15, "Plane normal: PCA quality 1 − λ0/λ1 at least this, else missing."
+    )
+    normal_max_angle_deg: float = setting(35.0, "Plane gate: maximum angle between two normals (degrees).")
+    plane_max_offset_m: float = setting(
+        0.12, "Plane gate: maximum centroid offset along the mean normal (m)."
+    )
+    normal_min_points: int = setting(8, "Plane normal: fewest geometry points for a PCA normal (fslam).")
+    relation_text: str = setting("part of", "Relation text of member edges (the LLM's O-C text wins).")
+    label: str = setting("cabinet", "Label of the aggregate nodes.")
+
+    def __post_init__(self) -> None:
+        check_range("map.cabinet.depth_axis", self.depth_axis, lo=0, hi=2)
+        check_range("map.cabinet.normal_min_points", self.normal_min_points, lo=3)
+
+
+@dataclass(frozen=True)
+class FinalAdjustConfig:
+    """The reference's policy-gated "temporary final adjustments" (mapper.md §12), each off by default.
+
+    None of them is in the paper. They run at the end of the run after consolidation (with ``realtime``
+    also after every keyframe commit), in the order of the fields below; the two display clean-ups
+    change only the node positions the graph snapshots show.
+    """
+
+    realtime: bool = setting(False, "Also apply the enabled clean-ups after every keyframe commit.")
+    drop_labels: bool = setting(False, "Delete the nodes whose label is in dropped_labels.")
+    dropped_labels: tuple[str, ...] = setting((), "Labels drop_labels deletes.")
+    drop_single_frame_cup_handle: bool = setting(
+        False, "Remove handle → cup O-U edges with one support frame."
+    )
+    cup_labels: tuple[str, ...] = setting(("cup", "mug"), "Cup labels (drop_single_frame_cup_handle).")
+    handle_labels: tuple[str, ...] = setting(("handle",), "Handle labels (drop_single_frame_cup_handle).")
+    single_frame_max_support: int = setting(
+        1, "An edge with at most this many support frames is single-frame."
+    )
+    merge_drawers: bool = setting(False, "Merge every drawer node into one (origin temp_merged_drawer).")
+    drawer_labels: tuple[str, ...] = setting(("drawer",), "Drawer labels (merge_drawers).")
+    one_handle_per_carrier: bool = setting(
+        False, "Keep the strongest handle / knob C-U edge per door / drawer."
+    )
+    knob_labels: tuple[str, ...] = setting(
+        ("handle", "knob"), "Handle / knob labels (one_handle_per_carrier)."
+    )
+    carrier_labels: tuple[str, ...] = setting(
+        ("door", "drawer"), "Door / drawer labels (one_handle_per_carrier)."
+    )
+    one_cap_per_bottle: bool = setting(False, "Keep the strongest cap per bottle and delete the other caps.")
+    bottle_labels: tuple[str, ...] = setting(("bottle",), "Bottle labels (one_cap_per_bottle, push_caps).")
+    cap_labels: tuple[str, ...] = setting(
+        ("cap", "bottle cap"), "Cap labels (one_cap_per_bottle, push_caps)."
+    )
+    drop_unsupported_edges: bool = setting(
+        False, "Remove local edges without support for their parent in the child's 2D posterior."
+    )
+    one_child_per_label: bool = setting(
+        False, "Keep the strongest child edge per (parent, child label); delete children left orphaned."
+    )
+    push_caps: bool = setting(False, "Display: show each cap at least cap_min_display_m from its bottle.")
+    cap_min_display_m: float = setting(0.05, "Minimum display distance of a cap from its bottle (m; fslam).")
+    one_parent_per_child: bool = setting(
+        False, "Check the one-parent-per-child invariant (fslam's edge store holds it by construction)."
+    )
+    display_pointcloud_centroids: bool = setting(
+        False, "Display: show node positions at the centroid of their geometry points."
+    )
+
+    def __post_init__(self) -> None:
+        check_range("map.final.cap_min_display_m", self.cap_min_display_m, lo=0.0)
+        check_range("map.final.single_frame_max_support", self.single_frame_max_support, lo=0)
+
+
+@dataclass(frozen=True)
 class MapConfig:
     """The online functional graph (paper § Online Functional Graph Mapping)."""
 
@@ -470,6 +593,8 @@ class MapConfig:
     local: LocalConfig = field(default_factory=LocalConfig)
     remote: RemoteConfig = field(default_factory=RemoteConfig)
     consolidation: ConsolidationConfig = field(default_factory=ConsolidationConfig)
+    cabinet: CabinetConfig = field(default_factory=CabinetConfig)
+    final: FinalAdjustConfig = field(default_factory=FinalAdjustConfig)
     keyframes_only_after_lock: bool = setting(
         False, "RT variant: update the graph on keyframes only once the scene is locked."
     )

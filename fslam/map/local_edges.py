@@ -23,6 +23,7 @@ from typing import cast
 
 import numpy as np
 
+from fslam.map import cabinet
 from fslam.map.config import EvidenceMode, LocalConfig
 from fslam.map.consolidation import node_quality
 from fslam.map.graph import PersistentEdge
@@ -685,8 +686,14 @@ def _arbitrate(
     post: LocalParentPosterior,
     et: EdgeType,
     child: _Child | None,
+    parent: str = "",
 ) -> str:
-    """Ownership arbitration (mapper.md §7.8): the reason an O-U claim is refused, or ''."""
+    """Ownership arbitration (mapper.md §7.8): why an O-U or a cabinet member's O-C claim is refused."""
+    if et is EdgeType.OC and parent and state.cfg.cabinet.enabled:
+        pe = child.cands.get(parent) if child is not None else post.last_evidence.get(parent)
+        return cabinet.claim_conflict(
+            state, post.child_id, parent, pe if isinstance(pe, PairEvidence) else None
+        )
     if not cfg.ownership_arbitration or et is not EdgeType.OU:
         return ""
     if child is not None:
@@ -806,7 +813,7 @@ def _write_tentative(
     ):
         _emit(rec, edge, EdgeEventKind.BLOCKED, f"{reason}: does not beat the tentative edge to {old.dst}")
         return
-    why = _arbitrate(state, cfg, post, et, child)
+    why = _arbitrate(state, cfg, post, et, child, p)
     if why:
         _emit(rec, edge, EdgeEventKind.BLOCKED, f"{reason}: {why}")
         return
@@ -977,7 +984,7 @@ def _write_lowshot(
         if old.margin >= ls.edge.margin and not ls.evidence.selected:
             _emit(rec, ls.edge, EdgeEventKind.BLOCKED, f"lowshot: tentative edge to {old.dst} has the margin")
             return
-    why = _arbitrate(state, cfg, state.local_posteriors[ls.child], ls.edge.edge_type, child)
+    why = _arbitrate(state, cfg, state.local_posteriors[ls.child], ls.edge.edge_type, child, ls.parent)
     if why:
         _emit(rec, ls.edge, EdgeEventKind.BLOCKED, f"lowshot: {why}")
         return
@@ -1112,7 +1119,7 @@ def commit_local_edges(state: MapState, kf_id: int, frame: int, rec: FrameRecord
                 why = "skip U→O: prefer_carrier unit with a non-fallback object parent"
             elif post.stable_source == "fallback" and _recent_carriers(state, cfg, post, preferred=True):
                 why = "skip U→O: a recent viable preferred carrier exists"
-        why = why or _arbitrate(state, cfg, post, et, None)
+        why = why or _arbitrate(state, cfg, post, et, None, p)
         if why:
             _emit(rec, edge, EdgeEventKind.BLOCKED, f"stable_commit: {why} (frame {frame})")
             commits.record(state, cid, post, blocked=True)

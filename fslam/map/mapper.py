@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from fslam.map import association, consolidation, geometry, local_edges, remote
+from fslam.map import association, cabinet, consolidation, final_adjust, geometry, local_edges, remote
 from fslam.map.config import MapConfig
 from fslam.map.errors import MapError
 from fslam.map.nodes import FrameObs, transform
@@ -180,6 +180,8 @@ class Mapper:
         if track.is_keyframe:
             self.last_kf = track.new_kf_id
             out.snapshot = snapshot(st, frame, stamp_ns, track.new_kf_id, final=False)
+            if st.final_display:
+                out.snapshot = final_adjust.display_snapshot(st, out.snapshot)
         return out
 
     def finish(self, frame: int, stamp_ns: int, poses: Sequence[PoseUpdate] = ()) -> MapStep:
@@ -189,6 +191,8 @@ class Mapper:
         out = MapStep(kf_id=self.last_kf)
         flush(self.state, frame, self.last_kf, out.records)
         out.snapshot = snapshot(self.state, frame, stamp_ns, self.last_kf, final=True)
+        if self.state.final_display:
+            out.snapshot = final_adjust.display_snapshot(self.state, out.snapshot)
         return out
 
 
@@ -213,6 +217,8 @@ def update_frame(state: MapState, fin: FrameInput, rec: FrameRecords) -> None:
         # the paper commits a relation once its posterior is ready; the reference waits for a keyframe
         commit_edges(state, fin.new_kf_id if fin.new_kf_id >= 0 else fin.kf_id, fin.frame, rec)
     local_edges.prune_tentative(state, fin.frame, rec)
+    if state.cfg.cabinet.enabled:
+        cabinet.update_groups(state, fin, rec)
     local_edges.rehydrate_oc_edges(state, fin, rec)
     consolidation.purge_labels(state, fin.frame, rec)
 
@@ -225,8 +231,11 @@ def commit_edges(state: MapState, kf_id: int, frame: int, rec: FrameRecords) -> 
 
 
 def commit_keyframe(state: MapState, fin: FrameInput, rec: FrameRecords) -> None:
-    """The per-keyframe commit (mapper.md §1 ``commit_keyframe``): geometry, edges, purge, consolidation."""
+    """The per-keyframe commit (mapper.md §1 ``commit_keyframe``): geometry, cabinets, edges, purge,
+    consolidation (and, with ``map.final.realtime``, the final adjustments)."""
     geometry.commit_keyframe_geometry(state, fin, rec)
+    if state.cfg.cabinet.enabled:
+        cabinet.commit_keyframe(state, fin, rec)
     commit_edges(state, fin.new_kf_id, fin.frame, rec)
     consolidation.purge_labels(state, fin.frame, rec)
     state.n_keyframes_committed += 1
@@ -235,12 +244,20 @@ def commit_keyframe(state: MapState, fin: FrameInput, rec: FrameRecords) -> None
         consolidation.consolidate(state, fin.frame, rec)
     if c.orphan_prune:
         consolidation.prune_orphans(state, fin.frame, rec)
+    if state.cfg.cabinet.enabled:
+        cabinet.follow_merges(state, rec)
+    if state.cfg.final.realtime:
+        final_adjust.apply(state, fin.frame, rec)
 
 
 def flush(state: MapState, frame: int, kf_id: int, rec: FrameRecords) -> None:
-    """The end of the run (mapper.md §1 ``flush_graph``): consolidation, a final commit pass, purge."""
+    """The end of the run (mapper.md §1 ``flush_graph``): consolidation, a final commit pass, the cabinet
+    prune, purge, the final adjustments."""
     if state.cfg.consolidation.enabled:
         consolidation.consolidate(state, frame, rec)
     if kf_id >= 0:
         commit_edges(state, kf_id, frame, rec)
+    if state.cfg.cabinet.enabled:
+        cabinet.flush(state, frame, rec)
     consolidation.purge_labels(state, frame, rec)
+    final_adjust.apply(state, frame, rec)

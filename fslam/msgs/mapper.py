@@ -161,6 +161,12 @@ class NodeEventKind(enum.StrEnum):
     REANCHOR = "reanchor"
     MERGE = "merge"  # ``other`` was merged into this node
     DELETE = "delete"
+    CABINET_JOIN = "cabinet_join"  # the carrier joined the cabinet group ``other`` (mapper.md §11)
+    CABINET_SEED = "cabinet_seed"  # a member of group ``other`` lies inside a cabinet detection
+    CABINET_LEAVE = "cabinet_leave"  # the carrier left the cabinet group ``other`` (reason: the claim)
+    CABINET_MERGE = "cabinet_merge"  # cabinet group ``other`` was merged into this group
+    AGGREGATE = "aggregate"  # an aggregate cabinet node's members or geometry changed
+    DISPLAY = "display"  # a final adjustment moved the node's display position (mapper.md §12)
 
 
 class EdgeStatus(enum.StrEnum):
