@@ -276,15 +276,40 @@ def _frozen_template(state: Any) -> tuple[dict[str, Any], Any, dict[int, np.ndar
     return nodes, copy.deepcopy(state.edges), dict(state.poses.latest), lo, hi
 
 
-def _add_copies(state: Any, template: tuple[Any, ...], n_nodes: int, spacing_m: float) -> int:
+#: Frames before the base frame that a copy's whole history lies before (older than every recency
+#: window of the mapper: the observation ring, co-visibility, recent boxes, tentative TTLs).
+_COPY_HISTORY_GAP = 128
+
+
+class _History:
+    """Maps a template frame ``f`` in ``[0, last]`` into ``[0, end]`` monotonically (copies' history).
+
+    The copies stand for parts of the map visited long before the base frame: their observations,
+    sightings and edges must lie in the past, and outside the mapper's recency windows, as a large map's
+    far-away parts do. Keeping the template's own frames would put them after the base frame.
+    """
+
+    def __init__(self, last: int, end: int) -> None:
+        self.last, self.end = max(1, last), max(0, end)
+
+    def __call__(self, f: int) -> int:
+        return f if f < 0 else min(self.end, f * self.end // self.last)
+
+
+def _add_copies(
+    state: Any, template: tuple[Any, ...], n_nodes: int, spacing_m: float, base_frame: int = 1 << 62
+) -> int:
     """Add copies of ``template`` on a grid of tiles (never at the origin) until the map has ``n_nodes``.
 
     Each copy ``t`` gets its own keyframes (``kf + t·_KF_STRIDE``, poses offset by the tile), node ids
     (``<id>~<t>``), world estimates, anchors (sharing the template's read-only point arrays) and the
-    template's edges between its nodes. The last copy is cut to size (its edges to missing nodes dropped).
-    Returns the copies added.
+    template's edges between its nodes, and its frame history compressed to before
+    ``base_frame - _COPY_HISTORY_GAP`` (:class:`_History`). The last copy is cut to size (its edges to
+    missing nodes dropped). Returns the copies added.
     """
     nodes, edges, poses, lo, hi = template
+    last = max((max(n.observed_frames, default=n.last_seen_frame) for n in nodes.values()), default=0)
+    hist = _History(last, base_frame - _COPY_HISTORY_GAP)
     step = float(np.max(hi[:2] - lo[:2])) + spacing_m
     per_copy = max(1, len(nodes))
     need = max(0, n_nodes - len(state.nodes))
@@ -302,18 +327,25 @@ def _add_copies(state: Any, template: tuple[Any, ...], n_nodes: int, spacing_m: 
         keep = ids if len(state.nodes) + per_copy <= n_nodes else ids[: n_nodes - len(state.nodes)]
         kept = set(keep)
         for nid in keep:
-            state.nodes[f"{nid}~{t}"] = _copy_node(nodes[nid], f"{nid}~{t}", t, offset, T_tile)
+            state.nodes[f"{nid}~{t}"] = _copy_node(nodes[nid], f"{nid}~{t}", t, offset, T_tile, hist)
         for table, put in ((edges.local, state.edges.local), (edges.remote, state.edges.remote)):
             for e in table.values():
                 if e.src in kept and e.dst in kept:
                     c = dataclasses.replace(
-                        e, edge_id=f"{e.edge_id}~{t}", src=f"{e.src}~{t}", dst=f"{e.dst}~{t}"
+                        e,
+                        edge_id=f"{e.edge_id}~{t}",
+                        src=f"{e.src}~{t}",
+                        dst=f"{e.dst}~{t}",
+                        first_seen_frame=hist(e.first_seen_frame),
+                        last_seen_frame=hist(e.last_seen_frame),
                     )
                     put[c.src if table is edges.local else c.remote_key()] = c
     return len(tiles)
 
 
-def _copy_node(n: Any, node_id: str, t: int, offset: np.ndarray, T_tile: np.ndarray) -> Any:
+def _copy_node(
+    n: Any, node_id: str, t: int, offset: np.ndarray, T_tile: np.ndarray, hist: _History | None = None
+) -> Any:
     shared: dict[int, Any] = {}
     for g in (n.candidate, n.provisional, n.anchor, *n.aux_anchors):
         if g is not None:
@@ -334,6 +366,18 @@ def _copy_node(n: Any, node_id: str, t: int, offset: np.ndarray, T_tile: np.ndar
     c.aux_anchors = [_moved_geom(g, t) for g in c.aux_anchors]
     if c.last_seen_kf >= 0:
         c.last_seen_kf += t * _KF_STRIDE
+    if hist is not None:
+        c.observed_frames = type(c.observed_frames)(
+            sorted({hist(f) for f in c.observed_frames}), maxlen=c.observed_frames.maxlen
+        )
+        c.first_seen_frame = hist(c.first_seen_frame)
+        c.last_seen_frame = hist(c.last_seen_frame)
+        c.best_view_frame = hist(c.best_view_frame)
+        for name in ("candidate", "provisional", "anchor"):
+            g = getattr(c, name)
+            if g is not None:
+                setattr(c, name, dataclasses.replace(g, frame=hist(g.frame)))
+        c.aux_anchors = [dataclasses.replace(g, frame=hist(g.frame)) for g in c.aux_anchors]
     return c
 
 
@@ -452,7 +496,7 @@ def map_scaling(path: Path, cfg: SpeedConfig, *, say: Callable[[str], None] = _q
         m = copy.deepcopy(mid)
         _keep_nearest(m, frames[split - 1][0], inp, min(cfg.scaling_local_nodes, size))
         local = len(m.state.nodes)
-        copies = _add_copies(m.state, template, size, cfg.scaling_spacing_m)
+        copies = _add_copies(m.state, template, size, cfg.scaling_spacing_m, frames[split - 1][0])
         before = len(m.state.nodes)
         edges = len(m.state.edges.local) + len(m.state.edges.remote)
         timed_out = False
@@ -875,6 +919,25 @@ def _speed_markdown(speed: Mapping[str, Any], cfg: SpeedConfig) -> list[str]:
     ]
 
 
+def _previous_part1(out_dir: Path) -> dict[str, Any]:
+    """Part 1's results from an earlier run's ``results.json`` (``--part speed``)."""
+    import json
+
+    path = out_dir / "results.json"
+    try:
+        payload = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise BenchError(
+            f"{path}: not found; --part speed keeps part 1 of an earlier run, so run it first"
+        ) from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise BenchError(f"{path}: cannot read it ({exc})") from None
+    res = payload.get("results") if isinstance(payload, dict) else None
+    if payload.get("suite") != "mapper" or not isinstance(res, dict) or "runs" not in res:
+        raise BenchError(f"{path}: not the results of fslam bench mapper (no part 1 runs)")
+    return {k: v for k, v in res.items() if k not in ("speed", "perceive_lift_map", "code_part2")}
+
+
 def run(
     out_dir: Path,
     *,
@@ -884,6 +947,7 @@ def run(
     suite: str | Path = "mapper",
     speed: SpeedConfig | None = None,
     cache_dir: Path | None = None,
+    part: str = "all",
 ) -> Path:
     """``fslam bench mapper``: part 1 (the suite file) then part 2 (speed); results under ``out_dir``.
 
@@ -895,17 +959,33 @@ def run(
         suite: The suite file (by name or path).
         speed: Speed settings (default: :class:`SpeedConfig`, or :data:`QUICK_SPEED` with ``quick``).
         cache_dir: Bench cache (default: the harness's).
+        part: ``all``; ``quality`` (part 1 alone, no speed section); or ``speed`` (part 2 alone: part 1's
+            results are read back from ``out_dir/results.json`` and kept, the speed section replaced).
+            Each part records the digests of the code it ran (``code_part1`` / ``code_part2``).
     """
-    from fslam.bench.harness import _default_cache_dir
+    from fslam.bench.harness import _code_digests, _default_cache_dir
 
+    if part not in ("all", "quality", "speed"):
+        raise BenchError(f"bench mapper: part {part!r} is not one of all, quality, speed")
     spec = load_suite(suite, quick=quick)
     scfg = speed if speed is not None else (QUICK_SPEED if quick else SpeedConfig())
     cache = Path(cache_dir) if cache_dir is not None else _default_cache_dir(spec)
     t0 = time.perf_counter()
-    report = run_benchmark(spec, Path(out_dir), cache_dir=cache, say=say, progress=progress)
-    results = dict(report.results)
+    if part == "speed":
+        results = _previous_part1(Path(out_dir))
+    else:
+        report = run_benchmark(spec, Path(out_dir), cache_dir=cache, say=say, progress=progress)
+        results = dict(report.results)
+        results["code_part1"] = _code_digests()
     rt_rows, rt_md = _rt_table(spec, results)
     results["perceive_lift_map"] = rt_rows
+    if part == "quality":
+        results["mapper_wall_s"] = time.perf_counter() - t0
+        md = suite_markdown(spec, results).rstrip("\n").split("\n")
+        md += ["", *rt_md, "", f"Part 1 took {results['wall_s']:.0f} s; part 2 (speed) was not run.", ""]
+        write_results(Path(out_dir), "mapper", results, "\n".join(md))
+        say(f"mapper: part 1 in {results['mapper_wall_s']:.0f} s; results in {out_dir}")
+        return Path(out_dir)
     t1 = time.perf_counter()
     meta: dict[str, Any] = {}
     try:
@@ -915,6 +995,7 @@ def run(
     except Exception as exc:  # a failed speed part is a result, like a failed run
         sp = {"error": _error(exc)}
         say(f"speed: FAILED ({sp['error']})")
+    results["code_part2"] = _code_digests()
     results["speed"] = {
         "config": scfg.to_dict(),
         "recording": {k: meta.get(k) for k in ("key", "frames", "wall_s", "cached")},
@@ -924,11 +1005,19 @@ def run(
     results["mapper_wall_s"] = time.perf_counter() - t0
     md = suite_markdown(spec, results).rstrip("\n").split("\n")
     md += ["", *rt_md, "", *_speed_markdown(results["speed"], scfg)]
+    same = results.get("code_part1") == results["code_part2"]
     md += [
         f"Part 1 took {results['wall_s']:.0f} s, part 2 {results['speed']['wall_s']:.0f} s "
         f"(the speed recording included, {'reused' if meta.get('cached') else 'made'}).",
         "",
     ]
+    if not same:
+        md += [
+            "Part 2 ran alone (`fslam bench mapper --part speed`) on other code than part 1: the run-code "
+            f"digest of part 1 is `{str(results.get('code_part1', {}).get('run', '?'))[:12]}`, of part 2 "
+            f"`{results['code_part2']['run'][:12]}` (`results.json` keys `code_part1`, `code_part2`).",
+            "",
+        ]
     write_results(Path(out_dir), "mapper", results, "\n".join(md))
     say(f"mapper: {results['mapper_wall_s']:.0f} s; results in {out_dir}")
     return Path(out_dir)

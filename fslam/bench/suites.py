@@ -80,9 +80,20 @@ def run_suite(
     quick: bool = False,
     say: Callable[[str], None] = lambda _s: None,
     progress: Callable[[int, int | None, str], None] | None = None,
+    part: str = "all",
 ) -> Path:
-    """Run a suite (registered, or a suite TOML by name or path) and write its results under ``out_dir``."""
+    """Run a suite (registered, or a suite TOML by name or path) and write its results under ``out_dir``.
+
+    ``part`` selects a part of a suite that has parts (``mapper``: all, quality, speed); other suites
+    take only ``all``.
+    """
     target = SUITES.get(name)
+    fn_takes_part = False
+    if target is not None:
+        module, _, func = target.partition(":")
+        fn_takes_part = "part" in inspect.signature(getattr(importlib.import_module(module), func)).parameters
+    if part != "all" and not fn_takes_part:
+        raise BenchError(f"bench {Path(name).stem}: --part {part} is for the mapper suite only")
     if target is None:
         from fslam.bench.harness import find_suite, run_toml_suite
 
@@ -93,4 +104,6 @@ def run_suite(
     kwargs: dict[str, Any] = {"quick": quick, "say": say}
     if progress is not None and "progress" in inspect.signature(fn).parameters:
         kwargs["progress"] = progress
+    if fn_takes_part:
+        kwargs["part"] = part
     return Path(fn(out_dir / name, **kwargs))

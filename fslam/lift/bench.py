@@ -96,6 +96,7 @@ def time_lift_log(path: str | Path, cfg: LiftConfig | None = None, *, repeats: i
             sensor = by["/sensor"][f]
             t0, c0 = time.perf_counter(), time.process_time()
             xyz, conf = resolve_pointmap(by["/track/pointmap"][f], sensor)
+            pointmap = by["/track/pointmap"][f]
             obs = lift_frame(
                 by["/perceive/detections"][f],
                 by["/perceive/frame_result"][f],
@@ -103,7 +104,7 @@ def time_lift_log(path: str | Path, cfg: LiftConfig | None = None, *, repeats: i
                 xyz,
                 conf,
                 sensor.camera,
-                cfg,
+                cfg.for_pointmap(pointmap.source),  # as the stage does
             )
             best[k] = min(best[k], (time.perf_counter() - t0) * 1e3)
             best_cpu[k] = min(best_cpu[k], (time.process_time() - c0) * 1e3)

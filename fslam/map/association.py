@@ -423,7 +423,8 @@ class _GeomIndex:
                     r = math.sqrt(float((d * d).sum(axis=1).max()))
                     rad = r if math.isfinite(r) else math.inf
             self.rad[s] = rad
-        self.role[s] = _ROLE_CODE[track.role]
+        # a cabinet aggregate (mapper.md §11) is never observed: no role, so never a candidate
+        self.role[s] = -1 if track.origin == "aggregate" else _ROLE_CODE[track.role]
         lo_w, hi_w = track.box_min_world_est, track.box_max_world_est
         self.has_ema[s] = lo_w is not None and hi_w is not None
         if lo_w is not None and hi_w is not None:
@@ -1459,6 +1460,5 @@ def associate(state: MapState, fin: FrameInput, rec: FrameRecords) -> None:
         # MapState.note_competition, batched: one count per unordered pair and observation, in key order
         me = track.node_id
         others = sorted(set().union(*dec.competitors))
-        for key in [(x, me) for x in others if x < me] + [(me, x) for x in others if x > me]:
-            ledger[key] = ledger.get(key, 0) + 1
+        ledger.bump([(x, me) for x in others if x < me] + [(me, x) for x in others if x > me])
     idx.dirty.update(state.frame_matches.values())

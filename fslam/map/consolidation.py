@@ -25,7 +25,7 @@ from fslam.map.remote import (
     norm_text,
     note_node,
 )
-from fslam.map.state import FrameRecords, MapState
+from fslam.map.state import FrameRecords, MapState, PairLedger
 from fslam.msgs import (
     EdgeEvent,
     EdgeEventKind,
@@ -134,9 +134,9 @@ def _node_event(node: NodeTrack, kind: NodeEventKind, reason: str, other: str = 
     )
 
 
-def _rekey_ledger(table: dict[tuple[str, str], int], loser: str, survivor: str | None) -> None:
+def _rekey_ledger(table: PairLedger, loser: str, survivor: str | None) -> None:
     """Move the loser's ledger counts onto the survivor (counts add), or drop them (``survivor`` None)."""
-    for a, b in sorted(k for k in table if loser in k):
+    for a, b in table.keys_of(loser):
         n = table.pop((a, b))
         other = b if a == loser else a
         if survivor is None or other == survivor:
@@ -147,20 +147,20 @@ def _rekey_ledger(table: dict[tuple[str, str], int], loser: str, survivor: str |
 
 def _rewrite_ids(state: MapState, old: str, new: str) -> None:
     """Point the backlog, the recent-observation ring and loss winners at ``new`` ('' to forget)."""
-    for key in sorted(state.backlog):
-        for entry in state.backlog[key]:
+    # plain assignments: the visiting order does not matter, so nothing is sorted
+    for entries in state.backlog.values():
+        for entry in entries:
             if entry.src_node == old:
                 entry.src_node = new
             if entry.dst_node == old:
                 entry.dst_node = new
     for matches in [state.frame_matches, *(m for _, m in state.recent_obs)]:
-        for det in sorted(matches):
-            if matches[det] == old:
-                if new:
-                    matches[det] = new
-                else:
-                    del matches[det]
-    for n in state.sorted_nodes():
+        for det in [d for d, nid in matches.items() if nid == old]:
+            if new:
+                matches[det] = new
+            else:
+                del matches[det]
+    for n in state.nodes.values():
         if n.last_loss_winner == old:
             n.last_loss_winner = new
 
@@ -478,17 +478,16 @@ def _certain_geometry_rejects(state: MapState, pairs: list[tuple[str, str]]) -> 
     rows: dict[str, int] = {}
     boxed: list[NodeTrack] = []
     no_box: set[str] = set()
-    for pair in pairs:
-        for nid in pair:
-            if nid in rows or nid in no_box or nid not in nodes:
-                continue
-            n = nodes[nid]
-            if n.box_min_world_est is None or n.box_max_world_est is None:
-                no_box.add(nid)
-            else:
-                rows[nid] = len(boxed)
-                boxed.append(n)
-    out = {p for p in pairs if p[0] in no_box or p[1] in no_box}
+    for nid in sorted({nid for pair in pairs for nid in pair}):
+        if nid not in nodes:
+            continue
+        n = nodes[nid]
+        if n.box_min_world_est is None or n.box_max_world_est is None:
+            no_box.add(nid)
+        else:
+            rows[nid] = len(boxed)
+            boxed.append(n)
+    out = {p for p in pairs if p[0] in no_box or p[1] in no_box} if no_box else set()
     both = [p for p in pairs if p[0] in rows and p[1] in rows]
     if not both:
         return out
@@ -596,9 +595,13 @@ def consolidate(state: MapState, frame: int, rec: FrameRecords) -> list[tuple[st
     ledger = sorted(state.competition)
     rejects = _certain_geometry_rejects(state, ledger)
     changed: set[str] = set()  # survivors of this pass, whose geometry the pre-test did not see
-    for a_id, b_id in ledger:
-        a_id, b_id = resolve(a_id), resolve(b_id)
-        key = (a_id, b_id) if a_id < b_id else (b_id, a_id)
+    for raw in ledger:
+        a_id, b_id = raw
+        if a_id in merged_into or b_id in merged_into:
+            a_id, b_id = resolve(a_id), resolve(b_id)
+            key = (a_id, b_id) if a_id < b_id else (b_id, a_id)
+        else:
+            key = raw  # ledger keys are ordered pairs already
         if a_id == b_id or key in visited or a_id not in state.nodes or b_id not in state.nodes:
             continue
         visited.add(key)

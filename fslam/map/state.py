@@ -31,7 +31,71 @@ from fslam.msgs import (
     RemotePosteriorUpdate,
 )
 
-__all__ = ["BacklogEntry", "FrameInput", "FrameRecords", "MapState", "RemoteTemplate"]
+__all__ = ["BacklogEntry", "FrameInput", "FrameRecords", "MapState", "PairLedger", "RemoteTemplate"]
+
+
+class PairLedger(dict[tuple[str, str], int]):
+    """Counts per unordered node pair (keys ``(a, b)`` with ``a < b``), indexed by node.
+
+    A plain dict (insertion order, equality, ``repr``) that also knows each node's keys, so that a
+    merge or a deletion rewrites one node's pairs without scanning the whole ledger. Keys are set with
+    ``ledger[key] = n`` and removed with ``pop`` or ``del``; the other dict mutators are not used.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__()
+        self._by_node: dict[str, set[tuple[str, str]]] = {}
+        for k, v in dict(*args, **kwargs).items():
+            self[k] = v
+
+    def __setitem__(self, key: tuple[str, str], value: int) -> None:
+        if key not in self:
+            by = self.__dict__.setdefault("_by_node", {})
+            by.setdefault(key[0], set()).add(key)
+            by.setdefault(key[1], set()).add(key)
+        super().__setitem__(key, value)
+
+    def _unindex(self, key: tuple[str, str]) -> None:
+        by = self.__dict__.get("_by_node", {})
+        for n in key:
+            keys = by.get(n)
+            if keys is not None:
+                keys.discard(key)
+                if not keys:
+                    del by[n]
+
+    def __delitem__(self, key: tuple[str, str]) -> None:
+        super().__delitem__(key)
+        self._unindex(key)
+
+    _MISSING: Any = object()
+
+    def pop(self, key: tuple[str, str], default: Any = _MISSING) -> Any:  # type: ignore[override]
+        """``dict.pop`` that keeps the node index."""
+        if key in self:
+            value = super().pop(key)
+            self._unindex(key)
+            return value
+        if default is PairLedger._MISSING:
+            raise KeyError(key)
+        return default
+
+    def bump(self, keys: list[tuple[str, str]]) -> None:
+        """Add one to the count of each key (the hot path of association's ledger update)."""
+        get, put = self.get, dict.__setitem__
+        by = self.__dict__.setdefault("_by_node", {})
+        for key in keys:
+            n = get(key)
+            if n is None:
+                by.setdefault(key[0], set()).add(key)
+                by.setdefault(key[1], set()).add(key)
+                put(self, key, 1)
+            else:
+                put(self, key, n + 1)
+
+    def keys_of(self, node_id: str) -> list[tuple[str, str]]:
+        """The keys that name ``node_id``, in key order."""
+        return sorted(self.__dict__.get("_by_node", {}).get(node_id, ()))
 
 
 @dataclass
@@ -151,6 +215,10 @@ class MapState:
             :mod:`fslam.map.readout`).
         template_pairs: The remote template candidate pairs kept across frames (owned by
             :mod:`fslam.map.remote`).
+        cabinet: Cabinet groups and plane normals (owned by :mod:`fslam.map.cabinet`; None while
+            ``map.cabinet`` is off).
+        final_display: Display positions set by the final adjustments (owned by
+            :mod:`fslam.map.final_adjust`; None while none is set).
     """
 
     cfg: MapConfig
@@ -159,8 +227,8 @@ class MapState:
     edges: EdgeStore = field(default_factory=EdgeStore)
     local_posteriors: dict[str, LocalParentPosterior] = field(default_factory=dict)
     remote_posteriors: dict[str, RemotePairPosterior] = field(default_factory=dict)
-    competition: dict[tuple[str, str], int] = field(default_factory=dict)
-    parent_competition: dict[tuple[str, str], int] = field(default_factory=dict)
+    competition: PairLedger = field(default_factory=PairLedger)
+    parent_competition: PairLedger = field(default_factory=PairLedger)
     backlog: dict[str, list[BacklogEntry]] = field(default_factory=dict)
     templates: dict[str, RemoteTemplate] = field(default_factory=dict)
     relation_texts: dict[tuple[str, str, str], dict[str, int]] = field(default_factory=dict)
@@ -177,6 +245,8 @@ class MapState:
     label_index: Any = None
     snapshot_cache: Any = None
     template_pairs: Any = None
+    cabinet: Any = None
+    final_display: Any = None
 
     def geom_source(self, node: NodeTrack) -> GeomSource:
         """A node's geometry source under the current poses and the config's assoc-ready rule (§4)."""
@@ -195,8 +265,7 @@ class MapState:
         if a == b:
             return
         key = (a, b) if a < b else (b, a)
-        table = self.parent_competition if parent else self.competition
-        table[key] = table.get(key, 0) + 1
+        (self.parent_competition if parent else self.competition).bump([key])
 
     def relation_text(self, edge_type: str, child_label: str, parent_label: str) -> str:
         """The most frequent relation text for a label pair (ties broken lexically), or ''."""

@@ -57,6 +57,9 @@ def _plan(cls: type) -> tuple[tuple[str, str, Any], ...]:
     return plan
 
 
+_SCALAR_TYPES = (int, float, bool)
+
+
 def _scalar(v: Any, tp: Any) -> Any:
     if v is None or type(v) is tp:
         return v
@@ -78,10 +81,14 @@ class Value:
     """
 
     def __post_init__(self) -> None:
-        for name, kind, tp in _plan(type(self)):
+        for name, kind, tp in _PLANS.get(type(self)) or _plan(type(self)):
             v = getattr(self, name)
             if kind == "scalar":
+                if v is None or type(v) is tp:
+                    continue  # the common case, without a call
                 nv = _scalar(v, tp)
+            elif type(v) is tuple and (tp not in _SCALAR_TYPES or all(type(x) is tp for x in v)):
+                continue  # already what the branch below would return (``tuple(t) is t``)
             elif isinstance(v, (tuple, list)):
                 items = tuple(_scalar(x, tp) for x in v) if tp in (int, float, bool) else tuple(v)
                 nv = v if type(v) is tuple and all(a is b for a, b in zip(items, v, strict=True)) else items

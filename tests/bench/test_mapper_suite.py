@@ -172,3 +172,31 @@ def test_bad_eval_sets_name_the_key(tmp_path: Path) -> None:
     p.write_text(SUITE.replace("EVAL_SETS", '["graph.openfungraph.nope=1"]'))
     with pytest.raises(BenchError, match=r"eval_sets.*nope"):
         load_suite(p)
+
+
+def test_part_speed_keeps_part_one(run: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    """``part="speed"`` reruns part 2 only: part 1's runs come back unchanged from results.json."""
+    tmp, data = run
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "results.json").write_text((tmp / "results" / "results.json").read_text())
+    suite = tmp / "suites" / "mapper-test.toml"
+    speed = SpeedConfig(**{**SPEED.to_dict(), "record_sets": SPEED.record_sets, "scaling_nodes": (20,)})
+    mapper_suite.run(out, suite=suite, speed=speed, cache_dir=tmp / "cache", part="speed")
+    again = json.loads((out / "results.json").read_text())["results"]
+    assert again["runs"] == data["results"]["runs"] and again["summary"] == data["results"]["summary"]
+    assert again["code_part1"] == data["results"]["code_part1"] == again["code_part2"]
+    assert [s["target_nodes"] for s in again["speed"]["scaling"]["sizes"]] == [20]
+    assert "### Mapper-only replay" in (out / "README.md").read_text()
+
+
+def test_part_speed_needs_part_one(tmp_path: Path) -> None:
+    """``part="speed"`` without an earlier results.json, or an unknown part, is a BenchError naming it."""
+    with pytest.raises(BenchError, match=r"results\.json: not found"):
+        mapper_suite.run(tmp_path, speed=SPEED, cache_dir=tmp_path / "cache", part="speed")
+    with pytest.raises(BenchError, match="part 'fast'"):
+        mapper_suite.run(tmp_path, part="fast")
+    from fslam.bench.suites import run_suite
+
+    with pytest.raises(BenchError, match="--part speed is for the mapper suite only"):
+        run_suite("log", tmp_path, part="speed")
