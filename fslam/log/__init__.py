@@ -1,8 +1,9 @@
-"""MCAP run logs: writer (two chunk lanes, background thread), reader (truncation, overlays), repair."""
+"""MCAP run logs: writer (chunk lanes, background thread), reader (truncation, damage, overlays), repair."""
 
 from __future__ import annotations
 
 from fslam.log.channels import ChannelDef, ImageFormat, Lane, codec_for_topic
+from fslam.log.damage import DamagedChunk, DamagedChunkError, DamageRecord
 from fslam.log.errors import (
     ForeignLogError,
     LogError,
@@ -20,6 +21,9 @@ __all__ = [
     "ChannelDef",
     "ChannelInfo",
     "Compression",
+    "DamageRecord",
+    "DamagedChunk",
+    "DamagedChunkError",
     "ForeignLogError",
     "FrameBundle",
     "ImageFormat",

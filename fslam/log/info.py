@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from fslam.log.reader import Log
@@ -48,6 +48,9 @@ class LogInfo:
         finish_frame: The end-of-run pseudo-frame (= ``frames``) when the stages' ``finish`` step
             completed (``fslam.end`` ``finish_frame``); None for logs without one (older, interrupted,
             or truncated ones, whose repair drops a partial end-of-run step).
+        damage: The file's ``fslam.damage`` records (it was written from damaged input: chunks a
+            repair dropped, or chunks and frames a ``--skip-damaged`` replay skipped), each
+            ``{by, frames, finish_skipped, chunks: [{file, offset, topics, start_ns, end_ns, frames, reason}]}``.
     """
 
     path: str
@@ -67,6 +70,7 @@ class LogInfo:
     attachments: list[str]
     end_status: str
     finish_frame: int | None = None
+    damage: list[dict[str, Any]] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-serialisable form."""
@@ -116,6 +120,15 @@ def log_info(log: Log) -> LogInfo:
         attachments=sorted(log.attachments()),
         end_status=top.end.get("status", ""),
         finish_frame=_finish_frame(top.end),
+        damage=[
+            {
+                "by": r.by,
+                "frames": list(r.frames),
+                "finish_skipped": r.finish_skipped,
+                "chunks": [c.to_json() for c in r.chunks],
+            }
+            for r in top.damage_records
+        ],
     )
 
 

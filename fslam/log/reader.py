@@ -8,12 +8,14 @@ channels) is merged with its parent chain: a topic comes from the newest log tha
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import heapq
 import io
 import struct
+import zlib
 from collections import Counter
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +25,17 @@ import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Chunk, ChunkIndex, Header, Message, Metadata, Schema
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    Schema,
+)
 from mcap.stream_reader import breakup_chunk
 
 from fslam import msgs
@@ -38,6 +50,13 @@ from fslam.log.channels import (
     Lane,
     codec_for_topic,
 )
+from fslam.log.damage import (
+    DAMAGE_METADATA,
+    DamagedChunk,
+    DamagedChunkError,
+    DamageRecord,
+    frames_in_range,
+)
 from fslam.log.errors import (
     ForeignLogError,
     IncompleteMessageError,
@@ -46,12 +65,16 @@ from fslam.log.errors import (
     ParentLogError,
     SchemaVersionError,
 )
-from fslam.log.runinfo import END_METADATA, RUN_METADATA, RunInfo
+from fslam.log.runinfo import END_METADATA, PROFILE, RUN_METADATA, RunInfo
 from fslam.log.writer import MAGIC
 
 __all__ = ["ChannelInfo", "FrameBundle", "Log", "LogFile", "RawMessage", "file_sha256", "open_log"]
 
 _FOOTER_LEN = 1 + 8 + 20
+FRAME_TOPIC = "/source/frame"
+
+#: Called with each damaged chunk a read skips (instead of raising :class:`DamagedChunkError`).
+OnDamaged = Callable[[DamagedChunk], None]
 
 
 @dataclass(frozen=True)
@@ -110,11 +133,17 @@ class ChannelInfo:
 
 @dataclass(frozen=True)
 class FrameBundle:
-    """All decoded messages of one frame on the requested logical topics."""
+    """All decoded messages of one frame on the requested logical topics.
+
+    ``damaged`` is set (only by reads that skip damaged chunks) when a damaged chunk, or a chunk an
+    earlier repair or replay recorded as lost, covers the frame's stamp: some of its messages may be
+    missing.
+    """
 
     frame: int
     stamp_ns: int
     messages: dict[str, Any] = field(default_factory=dict)
+    damaged: bool = False
 
 
 def file_sha256(path: str | Path) -> str:
@@ -163,15 +192,29 @@ class LogFile:
         self.counts: Counter[int] = Counter()
         self.time_range: tuple[int, int] | None = None
         self.truncation_note = ""
+        #: Damaged chunks the scan of a truncated file (or one with a damaged summary) stepped over.
+        self.scan_damaged: list[DamagedChunk] = []
+        self._scan_damaged_ids: list[tuple[DamagedChunk, set[int]]] = []
+        self._ticks: list[tuple[int, int]] | None = None
+        #: The file whose ``/source/frame`` ticks date this file's chunks (an overlay's parent).
+        self.clock: LogFile = self
         if complete:
             try:
                 self._read_summary()
             except Exception as exc:  # a damaged summary: fall back to the scan
                 self.truncated = True
                 self.truncation_note = f"summary unreadable ({exc})"
+                self.schemas, self.channels_by_id, self.metadata = {}, {}, []
+                self.chunk_indexes, self.counts, self.time_range = [], Counter(), None
         if self.truncated:
             self._scan()
         run = [m for m in self.metadata if m.name == RUN_METADATA]
+        if not run and self.header is not None and self.header.profile == PROFILE:
+            raise LogError(
+                f"{self.path}: an fslam log (profile {PROFILE!r}) whose '{RUN_METADATA}' metadata record is "
+                f"missing or damaged{f' ({self.truncation_note})' if self.truncation_note else ''}; without it "
+                "the log can be neither read nor repaired"
+            )
         if not run:
             profile = self.header.profile if self.header else "?"
             library = self.header.library if self.header else "?"
@@ -185,10 +228,18 @@ class LogFile:
         end = [m for m in self.metadata if m.name == END_METADATA]
         self.end: dict[str, str] = dict(end[-1].metadata) if end else {}
         self.channels: dict[str, Channel] = {c.topic: c for c in self.channels_by_id.values()}
+        #: ``fslam.damage`` records: what this file lost to damaged input when it was written.
+        self.damage_records: list[DamageRecord] = [
+            DamageRecord.from_metadata(m.metadata, path=str(self.path))
+            for m in self.metadata
+            if m.name == DAMAGE_METADATA
+        ]
 
     # -- opening ----------------------------------------------------------------------------------
     def _read_summary(self) -> None:
         with open(self.path, "rb") as f:
+            self._check_summary_crc(f)
+            f.seek(0)
             reader = SeekingReader(f)
             self.header = reader.get_header()
             summary = reader.get_summary()
@@ -204,10 +255,30 @@ class LogFile:
                     self.time_range = (st.message_start_time, st.message_end_time)
             self.metadata = list(reader.iter_metadata())
 
+    def _check_summary_crc(self, f: Any) -> None:
+        """Compare the footer's summary CRC with the summary bytes (a mismatch means a damaged summary)."""
+        footer_at = self.size - 8 - _FOOTER_LEN
+        f.seek(footer_at + 9)
+        summary_start, _offsets, crc = struct.unpack("<QQI", f.read(20))
+        if summary_start == 0 or crc == 0:
+            return
+        if not 8 <= summary_start <= footer_at:
+            raise LogError(f"the footer's summary offset {summary_start} is outside the file")
+        f.seek(summary_start)
+        actual = zlib.crc32(f.read(footer_at + 25 - summary_start))
+        if actual != crc:
+            raise LogError(f"summary CRC mismatch (footer says {crc:#010x}, summary has {actual:#010x})")
+
     def _scan(self) -> None:
-        """Recover everything up to the first incomplete record."""
+        """Recover every intact record up to the first incomplete one.
+
+        A chunk that is framed correctly (its length fits the file) but cannot be decompressed or
+        fails its CRC is stepped over and listed in :attr:`scan_damaged`, with the channels of the
+        message indexes that follow it; the scan goes on with the next record.
+        """
         messages: list[tuple[int, int, int, int, bytes]] = []
         attachments: list[Attachment] = []
+        pending: tuple[DamagedChunk, set[int]] | None = None
         n = 0
         with open(self.path, "rb") as f:
             f.seek(8)
@@ -223,8 +294,16 @@ class LogFile:
                     self.truncation_note = f"record at byte {pos} runs past the end of the file"
                     break
                 body = f.read(length)
+                record_at = pos
                 pos += 9 + length
                 stream = ReadDataStream(io.BytesIO(body))
+                if pending is not None and opcode != Opcode.MESSAGE_INDEX:
+                    self._scan_damaged_ids.append(pending)
+                    pending = None
+                if pending is not None:
+                    with contextlib.suppress(Exception):  # a damaged message index names no channel
+                        pending[1].add(MessageIndex.read(stream).channel_id)
+                    continue
                 try:
                     if opcode == Opcode.HEADER:
                         self.header = Header.read(stream)
@@ -240,7 +319,21 @@ class LogFile:
                         attachments.append(Attachment.read(stream))
                     elif opcode == Opcode.CHUNK:
                         chunk = Chunk.read(stream)
-                        for rec in breakup_chunk(chunk, validate_crc=True):
+                        try:
+                            records = _chunk_records(chunk, self.path)
+                        except _ChunkDamageError as exc:
+                            stub = DamagedChunk(
+                                self.path,
+                                record_at,
+                                (),
+                                chunk.message_start_time,
+                                chunk.message_end_time,
+                                None,
+                                str(exc),
+                            )
+                            pending = (stub, set())
+                            continue
+                        for rec in records:
                             if isinstance(rec, Message):
                                 messages.append((rec.log_time, n, rec.channel_id, rec.sequence, rec.data))
                                 self.counts[rec.channel_id] += 1
@@ -259,8 +352,17 @@ class LogFile:
                 except Exception as exc:
                     self.truncation_note = f"record at byte {pos - 9 - length} is damaged ({exc})"
                     break
+        if pending is not None:
+            self._scan_damaged_ids.append(pending)
         messages.sort(key=lambda m: (m[0], m[3], m[1]))  # log time, frame (sequence), file order
         self._messages = messages
+        done = []
+        for stub, ids in self._scan_damaged_ids:
+            topics = tuple(sorted(self.channels_by_id[c].topic for c in ids if c in self.channels_by_id))
+            full = DamagedChunk(stub.path, stub.offset, topics, stub.start_ns, stub.end_ns, None, stub.reason)
+            done.append((full, ids))
+        self._scan_damaged_ids = done
+        self.scan_damaged = [d for d, _ in done]
         if messages:
             self.time_range = (messages[0][0], messages[-1][0])
         self._attachments = attachments
@@ -289,37 +391,115 @@ class LogFile:
             )
         return out
 
-    def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+    def iter_raw(
+        self, topics: Iterable[str] | None = None, *, on_damaged: OnDamaged | None = None
+    ) -> Iterator[RawMessage]:
         """Encoded messages of the given physical topics (all when None), in log-time order.
 
         Ties in log time are ordered by sequence (the frame index), then by file position, so the
         end-of-run pseudo-frame (which shares the last frame's stamp) always follows the last frame.
+
+        Every chunk read is decompressed and checked (size, CRC). A damaged chunk that holds a
+        requested channel raises :class:`DamagedChunkError`, or, with ``on_damaged``, is reported to
+        it and skipped. It is reported before any message at or after its first log time is yielded,
+        so a caller can tell which of the frames it has not seen yet are affected.
         """
         wanted = None if topics is None else set(topics)
-        if self._messages is not None:
-            ids = (
-                None if wanted is None else {c.id for c in self.channels_by_id.values() if c.topic in wanted}
-            )
-            for log_time, _, cid, seq, data in self._messages:
-                if ids is None or cid in ids:
-                    yield RawMessage(self.channels_by_id[cid].topic, log_time, seq, data)
-            return
         ids = (
             set(self.channels_by_id)
             if wanted is None
             else {c.id for c in self.channels_by_id.values() if c.topic in wanted}
         )
+        if self._messages is not None:
+            for stub, held in self._scan_damaged_ids:
+                if not held or held & ids:  # unknown channels: it may hold any
+                    self._report(self._dated(stub), on_damaged)
+            for log_time, _, cid, seq, data in self._messages:
+                if cid in ids:
+                    yield RawMessage(self.channels_by_id[cid].topic, log_time, seq, data)
+            return
         if not ids:
             return
-        yield from self._iter_chunks(ids)
 
-    def _iter_chunks(self, ids: set[int]) -> Iterator[RawMessage]:
+        def bad(ci: ChunkIndex, reason: str) -> None:
+            self._report(self.describe_chunk(ci, reason), on_damaged)
+
+        yield from self._iter_chunks(ids, bad)
+
+    @staticmethod
+    def _report(chunk: DamagedChunk, on_damaged: OnDamaged | None) -> None:
+        if on_damaged is None:
+            raise DamagedChunkError(chunk)
+        on_damaged(chunk)
+
+    def ticks(self) -> list[tuple[int, int]]:
+        """(stamp, frame) of every readable ``/source/frame`` tick of this file (damaged chunks skipped)."""
+        if self._ticks is None:
+            self._ticks = []  # guards against re-entry while reading them
+            self._ticks = sorted(
+                (m.log_time, m.sequence) for m in self.iter_raw([FRAME_TOPIC], on_damaged=lambda _: None)
+            )
+        return self._ticks
+
+    def frame_count(self) -> int:
+        """Frames of the file: its ``/source/frame`` count (summary statistics, or the scan)."""
+        return sum(self.counts.get(c.id, 0) for c in self.channels_by_id.values() if c.topic == FRAME_TOPIC)
+
+    def _dated(self, chunk: DamagedChunk) -> DamagedChunk:
+        """The chunk with the frames its log-time range covers (from :attr:`clock`'s ticks)."""
+        try:
+            frames = frames_in_range(
+                self.clock.ticks(), self.clock.frame_count(), chunk.start_ns, chunk.end_ns
+            )
+        except LogError:
+            frames = None
+        return DamagedChunk(
+            chunk.path, chunk.offset, chunk.topics, chunk.start_ns, chunk.end_ns, frames, chunk.reason
+        )
+
+    def describe_chunk(self, ci: ChunkIndex, reason: str) -> DamagedChunk:
+        """A damaged chunk of this file, described from its chunk index."""
+        topics = tuple(
+            sorted(self.channels_by_id[c].topic for c in ci.message_index_offsets if c in self.channels_by_id)
+        )
+        stub = DamagedChunk(
+            self.path, ci.chunk_start_offset, topics, ci.message_start_time, ci.message_end_time, None, reason
+        )
+        return self._dated(stub)
+
+    def _read_chunk(self, f: Any, ci: ChunkIndex) -> Chunk:
+        """The chunk record an index points at, read within the index's bounds."""
+        if (
+            ci.chunk_start_offset < 8
+            or ci.chunk_start_offset + ci.chunk_length > self.size
+            or ci.chunk_length < 9
+        ):
+            raise _ChunkDamageError(f"the chunk index points outside the file (length {ci.chunk_length})")
+        f.seek(ci.chunk_start_offset)
+        raw = f.read(ci.chunk_length)
+        opcode, length = struct.unpack_from("<BQ", raw)
+        if opcode != Opcode.CHUNK or length != ci.chunk_length - 9:
+            raise _ChunkDamageError(f"no chunk record there (opcode {opcode:#04x}, length {length})")
+        try:
+            chunk = Chunk.read(ReadDataStream(io.BytesIO(raw[9:])))
+        except Exception as exc:
+            raise _ChunkDamageError(f"its header does not parse: {exc}") from None
+        if (chunk.compression, len(chunk.data), chunk.uncompressed_size) != (
+            ci.compression,
+            ci.compressed_size,
+            ci.uncompressed_size,
+        ):
+            raise _ChunkDamageError("its header disagrees with the chunk index (compression or sizes)")
+        return chunk
+
+    def _iter_chunks(self, ids: set[int], bad: Callable[[ChunkIndex, str], None]) -> Iterator[RawMessage]:
         """Messages of channel ``ids`` from the chunks that hold any, merged in (log time, sequence) order.
 
         Only chunks whose message indexes list a requested channel are read and decompressed (so a
         read of small-lane topics never touches the bulk lane). Faster than
         ``SeekingReader.iter_messages`` because it skips record objects: chunk payloads are parsed
-        with ``struct`` directly.
+        with ``struct`` directly. A chunk that is unreadable goes to ``bad`` (which raises or
+        returns; then the chunk is skipped).
         """
         chunks = sorted(
             (c for c in self.chunk_indexes if ids & c.message_index_offsets.keys()),
@@ -334,32 +514,27 @@ class LogFile:
             for ci in chunks:
                 while heap and heap[0][0] < ci.message_start_time:
                     yield heapq.heappop(heap)[4]
-                f.seek(ci.chunk_start_offset + 9)
-                chunk = Chunk.read(ReadDataStream(f))
-                data = _decompress(chunk, self.path)
-                view = memoryview(data)
-                pos, end, order = 0, len(data), ci.chunk_start_offset
-                while pos < end:
-                    op, length = unpack_head(view, pos)
-                    body = pos + 9
-                    if op == msg_op:
-                        cid, seq, log_time, _pub = unpack_msg(view, body)
-                        if cid in ids:
-                            payload = bytes(view[body + 22 : body + length])
-                            heapq.heappush(
-                                heap,
-                                (log_time, seq, order, pos, RawMessage(topics[cid], log_time, seq, payload)),
-                            )
-                    pos = body + length
-                del view
+                try:
+                    data = _decompress(self._read_chunk(f, ci), self.path)
+                    found = _parse_messages(
+                        data, ids, topics, ci.chunk_start_offset, unpack_head, unpack_msg, msg_op
+                    )
+                except _ChunkDamageError as exc:
+                    bad(ci, str(exc))
+                    continue
+                for item in found:
+                    heapq.heappush(heap, item)
         while heap:
             yield heapq.heappop(heap)[4]
 
     def attachments(self) -> list[Attachment]:
         """All attachments of the file."""
         if self._attachments is None:
-            with open(self.path, "rb") as f:
-                self._attachments = list(SeekingReader(f).iter_attachments())
+            try:
+                with open(self.path, "rb") as f:
+                    self._attachments = list(SeekingReader(f).iter_attachments())
+            except Exception as exc:  # an attachment index or record that is damaged
+                raise LogError(f"{self.path}: an attachment cannot be read ({exc})") from None
         return self._attachments
 
 
@@ -390,6 +565,10 @@ class Log:
                 if owned is not None and logical in owned:
                     continue  # a newer log recomputed this topic (possibly with no messages)
                 self._source[topic] = (lf, ch)
+        clock = self._source.get(FRAME_TOPIC)
+        if clock is not None:
+            for lf in files:
+                lf.clock = clock[0]  # an overlay's chunks are dated by its parent's ticks
 
     @property
     def truncated(self) -> bool:
@@ -415,8 +594,29 @@ class Log:
             out.setdefault(info.logical_topic, []).append(info)
         return out
 
-    def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
-        """Encoded messages of physical topics in (log time, sequence) order, each from the file that owns it."""
+    def lost(self, topics: Iterable[str]) -> list[DamagedChunk]:
+        """Chunks that files of the chain were written without (``fslam.damage``), as far as they matter
+        for the given physical topics: the chunks a repair dropped that held one of them, and the
+        chunks a ``--skip-damaged`` replay skipped when it wrote one of them.
+        """
+        wanted = set(topics)
+        out: list[DamagedChunk] = []
+        for lf in self.files:
+            for rec in lf.damage_records:
+                if rec.by == "replay":
+                    if wanted & {t for t, (src, _) in self._source.items() if src is lf}:
+                        out.extend(rec.chunks)
+                else:
+                    out.extend(c for c in rec.chunks if not c.topics or wanted & set(c.topics))
+        return out
+
+    def iter_raw(
+        self, topics: Iterable[str] | None = None, *, on_damaged: OnDamaged | None = None
+    ) -> Iterator[RawMessage]:
+        """Encoded messages of physical topics in (log time, sequence) order, each from the file that owns it.
+
+        A damaged chunk raises :class:`DamagedChunkError`, or goes to ``on_damaged`` and is skipped.
+        """
         wanted = set(self._source) if topics is None else set(topics) & set(self._source)
         per_file: dict[int, set[str]] = {}
         for t in wanted:
@@ -425,7 +625,7 @@ class Log:
         for rank, lf in enumerate(self.files):
             ts = per_file.get(id(lf))
             if ts:
-                streams.append(_keyed(lf.iter_raw(ts), rank))
+                streams.append(_keyed(lf.iter_raw(ts, on_damaged=on_damaged), rank))
         for *_, m in heapq.merge(*streams):
             yield m
 
@@ -459,8 +659,16 @@ class Log:
         stage = primary[0].metadata.get("fslam.stage", "")
         return codec_for_topic(logical_topic, msg_type, stage=stage, channel_metadata=meta_by_topic)
 
-    def iter_frames(self, logical_topics: Iterable[str]) -> Iterator[FrameBundle]:
-        """Decoded messages of the given logical topics, grouped by frame, in frame order."""
+    def iter_frames(
+        self, logical_topics: Iterable[str], *, on_damaged: OnDamaged | None = None
+    ) -> Iterator[FrameBundle]:
+        """Decoded messages of the given logical topics, grouped by frame, in frame order.
+
+        A damaged chunk raises :class:`DamagedChunkError`. With ``on_damaged``, it is reported there
+        and skipped instead, and every bundle whose stamp it covers is marked ``damaged`` (so are
+        bundles covered by a chunk the chain records as lost, :meth:`lost`); a multi-part message
+        with a part in a skipped chunk is then left out of its bundle.
+        """
         codecs: dict[str, Codec] = {}
         phys_to_logical: dict[str, str] = {}
         present = self.logical_topics()
@@ -473,22 +681,31 @@ class Log:
                 phys_to_logical[p] = lt
         current: tuple[int, int] | None = None
         parts: dict[str, dict[str, bytes]] = {}
+        skipping = on_damaged is not None
+        damaged: list[DamagedChunk] = self.lost(phys_to_logical) if skipping else []
+        lenient = self.truncated or any(lf.damage_records for lf in self.files)
+
+        def seen(chunk: DamagedChunk) -> None:
+            damaged.append(chunk)
+            assert on_damaged is not None
+            on_damaged(chunk)
 
         def flush(key: tuple[int, int]) -> FrameBundle:
             stamp, frame = key
-            bundle = FrameBundle(frame, stamp)
+            hit = skipping and any(d.covers(stamp) for d in damaged)
+            bundle = FrameBundle(frame, stamp, damaged=hit)
             for lt, p in parts.items():
                 try:
                     bundle.messages[lt] = codecs[lt].decode(p, frame, stamp)
                 except IncompleteMessageError as exc:
-                    if not self.truncated:
+                    if not (lenient or hit):
                         raise LogError(f"{self.path}: topic {lt}: {exc}") from None
                     # the other parts were in a chunk the crash lost: this frame has no such message
                 except msgs.MessageError as exc:
                     raise LogError(f"{self.path}: topic {lt}, frame {frame}: {exc}") from None
             return bundle
 
-        for m in self.iter_raw(phys_to_logical):
+        for m in self.iter_raw(phys_to_logical, on_damaged=seen if skipping else None):
             key = (m.log_time, m.sequence)
             if current is not None and key != current:
                 yield flush(current)
@@ -502,11 +719,11 @@ class Log:
         if current is not None:
             yield flush(current)
 
-    def read_topic(self, logical_topic: str) -> list[Any]:
-        """All decoded messages of one logical topic, in frame order."""
+    def read_topic(self, logical_topic: str, *, on_damaged: OnDamaged | None = None) -> list[Any]:
+        """All decoded messages of one logical topic, in frame order (``on_damaged``: see :meth:`iter_frames`)."""
         return [
             b.messages[logical_topic]
-            for b in self.iter_frames([logical_topic])
+            for b in self.iter_frames([logical_topic], on_damaged=on_damaged)
             if logical_topic in b.messages
         ]
 
@@ -523,14 +740,94 @@ class Log:
         return dict(self.run_info.config)
 
 
+def _parse_messages(
+    data: bytes,
+    ids: set[int],
+    topics: Mapping[int, str],
+    order: int,
+    unpack_head: Callable[..., tuple[Any, ...]],
+    unpack_msg: Callable[..., tuple[Any, ...]],
+    msg_op: int,
+) -> list[tuple[int, int, int, int, RawMessage]]:
+    """Heap items for the messages of channels ``ids`` in a decompressed chunk."""
+    out = []
+    view = memoryview(data)
+    pos, end = 0, len(data)
+    try:
+        while pos < end:
+            op, length = unpack_head(view, pos)
+            body = pos + 9
+            if body + length > end:
+                raise _ChunkDamageError(f"a record at chunk offset {pos} runs past the chunk's end")
+            if op == msg_op:
+                cid, seq, log_time, _pub = unpack_msg(view, body)
+                if cid in ids:
+                    payload = bytes(view[body + 22 : body + length])
+                    out.append((log_time, seq, order, pos, RawMessage(topics[cid], log_time, seq, payload)))
+            pos = body + length
+    except struct.error as exc:
+        raise _ChunkDamageError(f"its records do not parse: {exc}") from None
+    finally:
+        del view
+    return out
+
+
+class _ChunkDamageError(Exception):
+    """Internal: a chunk is unreadable (the message is the reason); turned into :class:`DamagedChunkError`."""
+
+
 def _decompress(chunk: Chunk, path: Path) -> bytes:
-    if chunk.compression == "zstd":
-        return zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    if chunk.compression == "lz4":
-        return lz4.frame.decompress(chunk.data)
-    if chunk.compression == "":
-        return chunk.data
-    raise LogError(f"{path}: chunk compression {chunk.compression!r} is not supported")
+    """The chunk's records of a chunk of ``path``, decompressed and checked against its size and CRC."""
+    try:
+        if chunk.compression == "zstd":
+            declared = zstandard.frame_content_size(chunk.data)
+            if declared >= 0 and declared != chunk.uncompressed_size:  # -1: the frame does not say
+                raise _ChunkDamageError(
+                    f"its zstd frame declares {declared} bytes, the chunk says {chunk.uncompressed_size}"
+                )
+            data = zstandard.ZstdDecompressor().decompress(
+                chunk.data, max_output_size=chunk.uncompressed_size
+            )
+        elif chunk.compression == "lz4":
+            data = lz4.frame.decompress(chunk.data)
+        elif chunk.compression == "":
+            data = chunk.data
+        else:
+            raise _ChunkDamageError(
+                f"unknown compression {chunk.compression!r} (not one {path.name} could hold)"
+            )
+    except _ChunkDamageError:
+        raise
+    except Exception as exc:  # zstandard.ZstdError, lz4's RuntimeError, ...
+        raise _ChunkDamageError(f"{chunk.compression} decompression failed: {exc}") from None
+    if len(data) != chunk.uncompressed_size:
+        raise _ChunkDamageError(
+            f"decompressed to {len(data)} bytes, the chunk says {chunk.uncompressed_size}"
+        )
+    if chunk.uncompressed_crc != 0:
+        crc = zlib.crc32(data)
+        if crc != chunk.uncompressed_crc:
+            raise _ChunkDamageError(
+                f"CRC mismatch: {crc:#010x}, the chunk says {chunk.uncompressed_crc:#010x}"
+            )
+    return data
+
+
+def _chunk_records(chunk: Chunk, path: Path) -> list[Any]:
+    """The records of a chunk of ``path`` (checked decompression, then parsed)."""
+    data = _decompress(chunk, path)
+    plain = Chunk(
+        message_start_time=chunk.message_start_time,
+        message_end_time=chunk.message_end_time,
+        uncompressed_size=len(data),
+        uncompressed_crc=0,
+        compression="",
+        data=data,
+    )
+    try:
+        return list(breakup_chunk(plain, validate_crc=False))
+    except Exception as exc:
+        raise _ChunkDamageError(f"its records do not parse: {exc}") from None
 
 
 def _keyed(it: Iterator[RawMessage], rank: int) -> Iterator[tuple[int, int, int, int, RawMessage]]:

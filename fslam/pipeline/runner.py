@@ -30,7 +30,7 @@ import tomli_w
 
 from fslam import __version__, msgs
 from fslam.config import config_to_dict, iter_settings, strip_redacted
-from fslam.errors import ConfigError
+from fslam.errors import ConfigError, FslamError
 from fslam.log import (
     LogWriter,
     ParentRef,
@@ -40,7 +40,8 @@ from fslam.log import (
     file_sha256,
     open_log,
 )
-from fslam.log.reader import FrameBundle, Log
+from fslam.log.damage import DAMAGE_METADATA, DamagedChunk, DamagedChunkError, DamageRecord, merge_chunks
+from fslam.log.reader import FrameBundle, Log, OnDamaged
 from fslam.log.runinfo import END_FINISH_FRAME
 from fslam.pipeline.cassette import Cassette, CassetteMode
 from fslam.pipeline.config import Recipe, default_config, resolve_config, run_config_type
@@ -138,7 +139,9 @@ class _Engine:
 
     def step(self, frame: int, stamp_ns: int, available: dict[str, Any]) -> None:
         """Run the recomputed stages on one frame; ``available`` holds the recorded inputs."""
-        delivered = self.pending.pop(frame, {})
+        delivered: dict[str, Any] = {}
+        for at in sorted(a for a in self.pending if a <= frame):  # earlier than `frame`: skipped frames
+            delivered.update(self.pending.pop(at))
         for spec, stage, rng in zip(self.specs, self.stages, self.rngs, strict=True):
             self._run(spec, stage.step, rng, frame, stamp_ns, available, delivered)
 
@@ -370,12 +373,20 @@ def replay(
     sets: Sequence[str] = (),
     from_stage: str | None = None,
     standalone: bool = False,
+    skip_damaged: bool = False,
     progress: Progress | None = None,
 ) -> RunResult:
     """Replay a log from a stage, recomputing that stage and everything after it.
 
     Every frame is replayed, then the recomputed stages' ``finish``, which sees the parent's end-of-run
     outputs of the stages before the start stage.
+
+    A damaged chunk the replay needs raises :class:`~fslam.log.DamagedChunkError` (naming the file,
+    offset, channels and frames); the output is then removed, so the same ``-o`` can be used again.
+    With ``skip_damaged`` the replay skips every frame whose stamp a damaged chunk of its inputs
+    covers (the recomputed stages do not run on it, and no outputs are written for it; the end-of-run
+    step is skipped when the last frame is), and records the chunks and frames in a ``fslam.damage``
+    metadata record of the output (docs/replay.md).
 
     Args:
         parent_path: The recorded (or replayed) log.
@@ -443,59 +454,118 @@ def replay(
         overlay=not standalone,
         owned_topics=owned,
     )
-    entries = [e for s in rerun for rec in parent.read_topic(f"/{s.name}/cassette") for e in rec.entries]
+    found: list[DamagedChunk] = []
+    on_damaged = found.append if skip_damaged else None
+    entries = [
+        e
+        for s in rerun
+        for rec in parent.read_topic(f"/{s.name}/cassette", on_damaged=on_damaged)
+        for e in rec.entries
+    ]
+    cassette_damage = list(found)  # the frames of a lost cassette record are skipped too
     cassette = Cassette(mode, entries, secrets=_secrets_of(cfg))
     read_topics = {FRAME_TOPIC}
     kept_outputs = {SENSOR_TOPIC, *source_spec.outputs, *[t for s in kept for t in s.outputs]}
     for s in rerun:
         read_topics |= (set(s.inputs) if s.inputs else kept_outputs) & kept_outputs
+    if not skip_damaged:
+        lost = parent.lost(p for lt in read_topics for p in _physical(parent, lt))
+        if lost:
+            raise DamagedChunkError(lost[0], _lost_hint(parent))
     engine = _Engine(pipeline, cfg, rerun, cassette, None, live=False)
     writer = LogWriter(out_path, run_info, cfg.log)
     engine.writer = writer
     n = 0
     status = "complete"
     end: dict[str, str] = {}
+    done: list[int] = []
+    passed: list[int] = []  # frames skipped so far for damage
     try:
         _config_attachment(writer, cfg)
         if standalone:
-            _copy_channels(parent, writer, exclude=set(owned) | {"config.toml"})
+            _copy_channels(parent, writer, exclude=set(owned) | {"config.toml"}, on_damaged=on_damaged)
         total = _frame_count(parent)
         last_stamp: int | None = None
         finish_inputs: dict[str, Any] = {}
-        for bundle in _frames(parent, read_topics, total):
+        finish_damaged = False
+        for bundle in _frames(parent, read_topics, total, on_damaged):
+            damaged = bundle.damaged or any(d.covers(bundle.stamp_ns) for d in cassette_damage)
             available = {t: m for t, m in bundle.messages.items() if t != FRAME_TOPIC}
-            if FRAME_TOPIC not in bundle.messages:  # the parent's end-of-run step (checked by _frames)
+            if FRAME_TOPIC not in bundle.messages and not damaged:  # the parent's end-of-run step
                 finish_inputs = available
+                continue
+            if damaged:  # --skip-damaged: the frame's inputs may be incomplete; it is not replayed
+                finish_damaged = finish_damaged or bundle.frame == total
+                passed.append(bundle.frame)
                 continue
             engine.step(bundle.frame, bundle.stamp_ns, available)
             writer.end_frame(bundle.frame)
+            done.append(bundle.frame)
             last_stamp = bundle.stamp_ns
             n += 1
             if progress:
                 progress(n, total)
-        if last_stamp is not None:
-            engine.finish(n, last_stamp, finish_inputs)
-            end[END_FINISH_FRAME] = str(n)
+        if skip_damaged:
+            skipped = sorted(set(range(total or 0)) - set(done))
+            finish_damaged = finish_damaged or (total is not None and total - 1 in skipped)
+            chunks = merge_chunks(
+                [found, parent.lost(p for lt in read_topics for p in _physical(parent, lt))]
+            )
+            if chunks or skipped:
+                record_ = DamageRecord("replay", chunks, tuple(skipped), finish_skipped=finish_damaged)
+                writer.add_metadata(DAMAGE_METADATA, record_.to_metadata())
+                end["skipped_frames"] = str(len(skipped))
+        else:
+            finish_damaged = False
+        if last_stamp is not None and not finish_damaged:
+            engine.finish(total if skip_damaged and total is not None else n, last_stamp, finish_inputs)
+            end[END_FINISH_FRAME] = str(total if skip_damaged and total is not None else n)
     except KeyboardInterrupt:
         status = "stopped"
+    except DamagedChunkError as exc:
+        writer.close({"frames": str(n), "status": f"error: {exc}"})
+        out_path.unlink(missing_ok=True)  # our own partial output: leave -o free for a rerun
+        raise DamagedChunkError(exc.chunk, "replay with --skip-damaged to skip the frames it holds") from None
+    except FslamError as exc:
+        writer.close({"frames": str(n), "status": f"error: {exc}"})
+        if not passed:
+            raise
+        out_path.unlink(missing_ok=True)
+        raise PipelineError(
+            f"{exc} (after --skip-damaged skipped frames {', '.join(map(str, passed))}: outputs of the stages "
+            f"kept from {parent.path} may refer to them; replay from an earlier stage, e.g. --from "
+            f"{names[0]})"
+        ) from None
     except BaseException as exc:
         writer.close({"frames": str(n), "status": f"error: {exc}"})
         raise
-    writer.close({"frames": str(n), "status": status, **end})
+    writer.close({"frames": str(len(done)) if skip_damaged else str(n), "status": status, **end})
     wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(out_path, n, status, stages, wall)
 
 
-def _frames(parent: Log, topics: set[str], total: int | None) -> Iterator[FrameBundle]:
+def _physical(log: Log, logical: str) -> list[str]:
+    return log.codec(logical).primary_topics() if logical in log.logical_topics() else []
+
+
+def _lost_hint(parent: Log) -> str:
+    by = [f"{lf.path} ({r.by})" for lf in parent.files for r in lf.damage_records]
+    return f"{', '.join(by)} was written without it; replay with --skip-damaged to skip the frames it held"
+
+
+def _frames(
+    parent: Log, topics: set[str], total: int | None, on_damaged: OnDamaged | None = None
+) -> Iterator[FrameBundle]:
     """The parent's frame bundles; a tick-less one is only allowed as the end-of-run step.
 
     The end-of-run step is the bundle of frame ``total`` (the number of ticks), and only when a file
     of the parent chain records that its end-of-run step ran at that frame (``fslam.end``
     ``finish_frame``), which tells it apart from a frame cut short by an interrupted recording.
+    Bundles marked ``damaged`` (only with ``on_damaged``) are passed on unchecked.
     """
     finished = {lf.end.get(END_FINISH_FRAME) for lf in parent.files}
-    for bundle in parent.iter_frames(sorted(topics)):
-        if FRAME_TOPIC in bundle.messages:
+    for bundle in parent.iter_frames(sorted(topics), on_damaged=on_damaged):
+        if FRAME_TOPIC in bundle.messages or bundle.damaged:
             yield bundle
             continue
         if total is not None and bundle.frame == total and str(total) in finished:
@@ -517,10 +587,12 @@ def _frame_count(log: Log) -> int | None:
     return None
 
 
-def _copy_channels(parent: Log, writer: LogWriter, *, exclude: set[str]) -> None:
+def _copy_channels(
+    parent: Log, writer: LogWriter, *, exclude: set[str], on_damaged: OnDamaged | None = None
+) -> None:
     """Copy every channel of the resolved parent that the replay does not recompute, byte for byte."""
     defs = {c.topic: c.to_def() for c in parent.channels() if c.logical_topic not in exclude}
-    for m in parent.iter_raw(defs):
+    for m in parent.iter_raw(defs, on_damaged=on_damaged):
         writer.write_raw(defs[m.topic], m.log_time, m.sequence, m.data)
     for a in parent.attachments().values():
         if a.name not in exclude:

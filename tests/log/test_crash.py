@@ -124,3 +124,46 @@ def test_repair_refuses_to_write_over_its_input(
     """repair never writes over the file it reads."""
     r = cli("repair", toy_log, "-o", toy_log)
     assert r.exit_code == 1 and "never" in r.stderr
+
+
+def test_sigkill_at_ten_random_moments_is_always_recoverable(tmp_path: Path) -> None:
+    """kill -9 at 10 seeded random moments of a recording: repair recovers every frame written so far."""
+    import numpy as np
+
+    from fslam.log.repair import repair_log
+
+    rng = np.random.default_rng(9)
+    delays = rng.uniform(0.0, 1.5, 10)
+    cmd = [sys.executable, "-m", "fslam", "record", "builtin", "--set", "source.frames=100000"]
+    cmd += ["--set", "source.width=32", "--set", "source.height=24", "--set", "log.flush_every_frames=3"]
+    t0 = time.monotonic()
+    recovered: list[int] = []
+    for i, delay in enumerate(delays):
+        out = tmp_path / f"killed{i}.mcap"
+        proc = subprocess.Popen(
+            [*cmd, "-o", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        )
+        try:
+            deadline = time.monotonic() + 60
+            while not out.exists() and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert out.exists(), proc.stderr.read().decode() if proc.stderr else "no log"
+            time.sleep(float(delay))
+        finally:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+        assert proc.returncode == -signal.SIGKILL
+        before = sha256(out)
+        crashed = LogFile(out)
+        assert crashed.truncated
+        ticks = sorted(m.sequence for m in crashed.iter_raw(["/source/frame"]))
+        assert ticks == list(range(len(ticks)))
+        fixed = repair_log(out, tmp_path / f"fixed{i}.mcap")
+        assert sha256(out) == before
+        repaired = open_log(fixed.output)
+        assert not repaired.truncated
+        assert [t.frame for t in repaired.read_topic("/source/frame")] == ticks
+        assert [f.frame for f in repaired.read_topic("/sensor")] == ticks
+        recovered.append(len(ticks))
+    print(f"kill -9: frames recovered per kill {recovered} in {time.monotonic() - t0:.1f} s")
+    assert time.monotonic() - t0 < 90
