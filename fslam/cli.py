@@ -177,6 +177,13 @@ def replay(
     cassette: Annotated[
         str | None, typer.Option("--cassette", help="External calls: replay (default), fill or record.")
     ] = None,
+    skip_damaged: Annotated[
+        bool,
+        typer.Option(
+            "--skip-damaged",
+            help="Skip the frames that damaged chunks cover (recorded in the output's fslam.damage) instead of stopping.",
+        ),
+    ] = False,
 ) -> None:
     """Replay a log, recomputing a stage and everything after it.
 
@@ -188,6 +195,7 @@ def replay(
 
       fslam replay run.mcap --from track --set track.kf_trans_m=0.5 -o b.mcap
     """
+    from fslam.log import open_log
     from fslam.pipeline import load_recipe
     from fslam.pipeline import replay as run_replay
     from fslam.pipeline.config import find_recipe
@@ -208,8 +216,10 @@ def replay(
                 sets=sets,
                 from_stage=from_stage,
                 standalone=standalone,
+                skip_damaged=skip_damaged,
                 progress=update,
             )
+        damage = open_log(result.path, verify_parents=False).files[0].damage_records if skip_damaged else []
     except FslamError as exc:
         raise _fail(exc) from None
     recomputed = [s.name for s in result.stages if s.mode.value == "replayed"]
@@ -217,6 +227,11 @@ def replay(
     out.print(
         f"replayed {result.frames} frames ({', '.join(recomputed)} recomputed) to {result.path} ({kind})"
     )
+    for rec in damage:
+        frames = ", ".join(map(str, rec.frames)) or "none"
+        out.print(f"skipped {len(rec.frames)} frames ({frames}) for {len(rec.chunks)} damaged chunks:")
+        for c in rec.chunks:
+            out.print(f"  {c.describe()}", markup=False)
 
 
 @app.command()
@@ -269,16 +284,35 @@ def info(
     out.print(table)
     if li.attachments:
         out.print("attachments: " + ", ".join(li.attachments))
+    for d in li.damage:
+        what = "dropped" if d["by"] == "repair" else "skipped"
+        out.print(
+            f"[bold yellow]DAMAGED INPUT[/] ({d['by']}): {what} {len(d['chunks'])} chunks; frames not whole: "
+            + (", ".join(map(str, d["frames"])) or "none")
+            + (" and the end-of-run step" if d["finish_skipped"] else "")
+        )
+        for c in d["chunks"]:
+            out.print(
+                f"  {c['file']} byte {c['offset']}: {', '.join(c['topics']) or '?'} "
+                f"(frames {c['frames'][0]}–{c['frames'][1]}) — {c['reason']}"
+                if c["frames"]
+                else f"  {c['file']} byte {c['offset']}: {', '.join(c['topics']) or '?'} — {c['reason']}",
+                markup=False,
+            )
 
 
 @app.command()
 def repair(
-    log: Annotated[Path, typer.Argument(help="A truncated log (its recorder was killed).")],
+    log: Annotated[
+        Path, typer.Argument(help="A truncated log (its recorder was killed) or one with damaged chunks.")
+    ],
     output: Annotated[
         Path | None, typer.Option("-o", "--output", help="Repaired log (default: <name>.repaired.mcap).")
     ] = None,
 ) -> None:
-    """Write a complete copy of everything recoverable from a truncated log (the input is never changed).
+    """Write a complete copy of everything recoverable from a truncated or damaged log (the input is never changed).
+
+    Damaged chunks (CRC mismatch, undecodable) are dropped and listed; every intact chunk is kept.
 
     [bold]Example[/]
 
@@ -295,6 +329,10 @@ def repair(
     out.print(
         f"repaired {r.source} ({what}) → {r.output}: {r.messages} messages on {r.channels} channels, {r.attachments} attachments"
     )
+    if r.damaged:
+        out.print(f"dropped {len(r.damaged)} damaged chunks:")
+        for c in r.damaged:
+            out.print(f"  {c.describe()}", markup=False)
 
 
 @app.command()
@@ -457,28 +495,61 @@ def why(
 
 @app.command()
 def view(
-    log: Annotated[Path, typer.Argument(help="The log.")],
+    logs: Annotated[list[Path], typer.Argument(help="The log, or two logs to show side by side.")],
     output: Annotated[
         Path | None, typer.Option("-o", "--output", help="Recording to write (default: <name>.rrd).")
     ] = None,
-    every: Annotated[int, typer.Option("--every", help="Log every N-th image (poses every frame).")] = 1,
+    every: Annotated[
+        int, typer.Option("--every", help="Log every N-th image and mask (poses and decisions every frame).")
+    ] = 1,
+    jpeg_quality: Annotated[
+        int,
+        typer.Option("--jpeg-quality", help="JPEG quality of the RGB images in the .rrd; 0 stores them raw."),
+    ] = 85,
+    spawn: Annotated[bool, typer.Option("--spawn", help="Open the native viewer on the recording.")] = False,
+    serve: Annotated[
+        bool, typer.Option("--serve", help="Serve the web viewer on 127.0.0.1 (until Ctrl-C).")
+    ] = False,
+    web_port: Annotated[int, typer.Option("--web-port", help="HTTP port of --serve.")] = 9090,
+    grpc_port: Annotated[int, typer.Option("--grpc-port", help="gRPC port of --serve.")] = 9876,
 ) -> None:
-    """Write a rerun recording (.rrd) of a log: images, depth, cameras and trajectories.
+    """Write a rerun recording (.rrd) of a log: images, masks, the functional graph and every decision.
 
-    [bold]Example[/]
+    With two logs both runs are shown side by side (entities under /a and /b) on shared timelines.
+
+    [bold]Examples[/]
 
       fslam view run.mcap -o run.rrd && rerun run.rrd
+
+      fslam view a.mcap b.mcap -o ab.rrd --serve
     """
+    import subprocess
+
     from fslam.log import open_log
     from fslam.viz import write_rrd
+    from fslam.viz.launch import serve_command, spawn_command, web_url
 
-    target = output or log.with_suffix(".rrd")
+    if not 1 <= len(logs) <= 2:
+        raise _fail(FslamError(f"fslam view takes one or two logs, got {len(logs)}"), 2)
+    if spawn and serve:
+        raise _fail(FslamError("choose one of --spawn and --serve"), 2)
+    target = output or logs[0].with_suffix(".rrd")
     try:
+        opened = [open_log(p) for p in logs]
         with _progress(f"view {target.name}") as update:
-            r = write_rrd(open_log(log), target, image_every=every, progress=update)
+            r = write_rrd(opened, target, image_every=every, jpeg_quality=jpeg_quality, progress=update)
+        for run in r.runs:
+            where = f" as {run.prefix}/" if run.prefix else ""
+            out.print(f"{run.log.name}{where}: {run.frames} frames, {run.images} images; {run.alignment}")
+        out.print(f"wrote {r.path}: {r.frames} frames, {r.images} images (open with `rerun {r.path}`)")
+        if spawn:
+            subprocess.Popen(spawn_command(r.path), start_new_session=True)
+        elif serve:
+            out.print(f"serving on {web_url(web_port=web_port, grpc_port=grpc_port)} (Ctrl-C stops)")
+            with contextlib.suppress(KeyboardInterrupt):
+                subprocess.run(serve_command(r.path, web_port=web_port, grpc_port=grpc_port), check=False)
     except FslamError as exc:
         raise _fail(exc) from None
-    out.print(f"wrote {r.path}: {r.frames} frames, {r.images} images (open with `rerun {r.path}`)")
 
 
 @app.command()

@@ -1,15 +1,21 @@
-"""Write a log as a rerun recording: images, depth, camera and trajectories on ``frame`` and ``stamp``.
+"""Write one or two logs as a rerun recording: every stage and every decision on ``frame`` and ``stamp``.
 
-The recording is built with the rerun SDK directly (not ``rerun mcap convert``), so that every stage's
-decisions can be shown with proper archetypes as the stages land. The recording id is derived from the
-log's content hash, so two views of one log are the same recording in the viewer; the .rrd bytes still
-differ between writes (rerun assigns fresh chunk ids), which ``rerun rrd compare`` ignores.
+The recording is built with the rerun SDK directly (not ``rerun mcap convert``). Per-frame scalar
+series, text logs and camera poses are collected and sent as columns (``send_columns``); whole
+trajectories and keyframe markers are logged once (static); images are JPEG-compressed (depth as
+16-bit PNG), so the .rrd grows linearly with the frames and stays smaller than its log. Everything is
+drawn in one gravity-up frame (:mod:`fslam.viz.trajectories`). With two logs the entities of each run
+live under ``/a`` and ``/b`` on shared timelines.
+
+The recording id is derived from the logs' content hashes, so two views of one log are the same
+recording in the viewer; the .rrd bytes still differ between writes (rerun assigns fresh chunk ids),
+which ``rerun rrd compare`` ignores.
 """
 
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,12 +25,55 @@ import numpy as np
 from fslam.geom.quat import quat_xyzw_from_R
 from fslam.log.errors import LogError
 from fslam.log.reader import Log, file_sha256
+from fslam.viz.blueprint import blueprint
+from fslam.viz.columns import Clock, Columns
+from fslam.viz.decisions import log_association, log_map_events, log_perception_text, log_posteriors
+from fslam.viz.graph import log_graph, log_graph_legends
+from fslam.viz.images import CameraImages
+from fslam.viz.loops import LoopPanel
+from fslam.viz.trajectories import DisplayFrame, PoseBook, display_frame
 
-__all__ = ["ViewResult", "write_rrd"]
+__all__ = ["RunView", "ViewResult", "write_rrd"]
 
-# Relative stamps (synthetic sources start at 0) go on a duration timeline, absolute ones on a
-# timestamp timeline; 1e17 ns is 1973, earlier than any real recording.
-_ABSOLUTE_NS = 10**17
+_TOPICS = (
+    "/source/frame",
+    "/sensor",
+    "/track/result",
+    "/perceive/tags",
+    "/perceive/llm",
+    "/perceive/detections",
+    "/map/association",
+    "/map/events",
+    "/map/edge_posterior",
+    "/map/graph",
+    "/loop/candidates",
+    "/loop/verification",
+    "/optimize/poses",
+    "/optimize/loops",
+)
+_GT = (60, 200, 60)
+_EST = (230, 120, 30)
+_KF = (255, 210, 0)
+
+
+@dataclass(frozen=True)
+class RunView:
+    """What was written for one run.
+
+    Attributes:
+        log: The log's path.
+        prefix: Entity prefix (empty for a single run).
+        frames: Source frames (``/source/frame`` ticks; messages of other frames, such as the end-of-run
+            pseudo-frame, are still logged).
+        images: RGB images logged.
+        alignment: How the estimate was brought into the displayed world.
+    """
+
+    log: Path
+    prefix: str
+    frames: int
+    images: int
+    alignment: str
 
 
 @dataclass(frozen=True)
@@ -33,272 +82,205 @@ class ViewResult:
 
     Attributes:
         path: The .rrd file.
-        frames: Frames on the ``frame`` timeline.
-        images: RGB images logged.
+        frames: Frames of the first run.
+        images: RGB images of the first run.
         recording_id: The rerun recording id.
+        runs: Every run.
     """
 
     path: Path
     frames: int
     images: int
     recording_id: str
-
-
-def _blueprint(rrb: Any, has_depth: bool) -> Any:
-    views = [
-        rrb.Spatial2DView(
-            origin="/world/camera/image", contents="/world/camera/image/**", name="RGB + detections"
-        )
-    ]
-    if has_depth:
-        views.append(
-            rrb.Spatial2DView(
-                origin="/world/camera/image", contents="/world/camera/image/depth", name="Depth"
-            )
-        )
-    views.append(
-        rrb.Tabs(
-            rrb.TextLogView(origin="/logs", name="Decisions"),
-            rrb.TextDocumentView(origin="/llm", name="LLM"),
-            rrb.TimeSeriesView(origin="/metrics", name="Metrics"),
-            active_tab="Decisions",
-        )
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(origin="/world", name="World"), rrb.Vertical(*views), column_shares=[3, 2]
-        ),
-        rrb.TimePanel(timeline="frame", expanded=False),
-        collapse_panels=False,
-    )
-
-
-_ROLE_CLASS = {"O": 1, "C": 2, "U": 3}
-_ROLE_COLOR = {"O": [70, 130, 230], "C": [240, 170, 40], "U": [230, 60, 60]}
-
-
-def _translation_quat(T: np.ndarray) -> tuple[list[float], list[float]]:
-    return [float(v) for v in T[:3, 3]], [float(v) for v in quat_xyzw_from_R(T[:3, :3])]
+    runs: tuple[RunView, ...]
 
 
 def write_rrd(
-    log: Log,
+    logs: Log | Sequence[Log],
     out: str | Path,
     *,
     image_every: int = 1,
+    jpeg_quality: int = 85,
     progress: Callable[[int, int | None], None] | None = None,
 ) -> ViewResult:
-    """Write ``log`` as an .rrd recording.
+    """Write ``logs`` (one, or two side by side under ``/a`` and ``/b``) as an .rrd recording.
 
     Args:
-        log: The opened log.
+        logs: The opened log, or two logs.
         out: Output .rrd path (must not exist).
-        image_every: Log every N-th RGB / depth image (poses are logged for every frame).
+        image_every: Log every N-th RGB / depth / mask image (poses and decisions every frame).
+        jpeg_quality: JPEG quality of the RGB images (1–100); 0 stores them raw.
         progress: Called with (frames done, total or None).
     """
     import rerun as rr
     import rerun.blueprint as rrb
 
+    runs = [logs] if isinstance(logs, Log) else list(logs)
+    if not 1 <= len(runs) <= 2:
+        raise LogError(f"fslam view shows one or two logs, got {len(runs)}")
     out_path = Path(out)
     if out_path.exists():
         raise LogError(f"{out_path}: exists; choose another output for the recording")
     if image_every < 1:
         raise LogError(f"image_every must be >= 1, got {image_every}")
-    digest = file_sha256(log.path)
-    recording_id = hashlib.sha256(f"fslam-view:{digest}".encode()).hexdigest()[:32]
-    topics = set(log.logical_topics())
-    has_depth = any(c.topic == "/sensor/depth" for c in log.channels())
+    if not 0 <= jpeg_quality <= 100:
+        raise LogError(f"jpeg_quality must be in 0..100, got {jpeg_quality}")
+    prefixes = [""] if len(runs) == 1 else ["/a", "/b"]
+    digests = ":".join(file_sha256(log.path) for log in runs)
+    recording_id = hashlib.sha256(f"fslam-view:{digests}".encode()).hexdigest()[:32]
     rec = rr.RecordingStream("fslam", recording_id=recording_id, send_properties=False)
-    rec.save(out_path, default_blueprint=_blueprint(rrb, has_depth))
+    rec.save(out_path, default_blueprint=blueprint(rrb, prefixes))
     rec.set_log_time_enabled(False)
-    rec.send_recording_name(f"{log.path.name} ({log.run_info.created_by}, {log.run_info.pipeline})")
-    rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    layers = (
-        "/sensor",
-        "/track/result",
-        "/perceive/tags",
-        "/perceive/llm",
-        "/perceive/detections",
-        "/loop/candidates",
-        "/loop/verification",
-        "/optimize/poses",
-        "/optimize/loops",
+    rec.send_recording_name(
+        " | ".join(f"{log.path.name} ({log.run_info.created_by}, {log.run_info.pipeline})" for log in runs)
     )
-    wanted = [t for t in layers if t in topics]
-    total = next((c.count for c in log.channels() if c.topic == "/source/frame"), None)
-    rec.log(
-        "/world/camera/image/detections",
-        rr.AnnotationContext(
-            [(i, f"role {r}", c) for r, i in _ROLE_CLASS.items() for c in [_ROLE_COLOR[r]]]  # type: ignore[misc]
-        ),
-        static=True,
-    )
-    gt_traj: list[list[float]] = []
-    track_traj: list[list[float]] = []
-    kf_pos: dict[int, list[float]] = {}
-    loops: list[tuple[list[float], list[float]]] = []
-    n_frames = 0
-    n_images = 0
-    for bundle in log.iter_frames(wanted):
-        f = bundle.frame
-        rec.set_time("frame", sequence=f)
-        if bundle.stamp_ns >= _ABSOLUTE_NS:
-            rec.set_time("stamp", timestamp=np.datetime64(bundle.stamp_ns, "ns"))
-        else:
-            rec.set_time("stamp", duration=bundle.stamp_ns / 1e9)
-        frame = bundle.messages.get("/sensor")
-        track = bundle.messages.get("/track/result")
-        pose = None
-        if track is not None:
-            pose = track.T_world_cam
-            track_traj.append([float(v) for v in pose[:3, 3]])
-        if frame is not None and frame.T_world_cam_gt is not None:
-            gt_traj.append([float(v) for v in frame.T_world_cam_gt[:3, 3]])
-            if pose is None:
-                pose = frame.T_world_cam_gt
-        if pose is not None:
-            t, q = _translation_quat(pose)
-            rec.log("/world/camera", rr.Transform3D(translation=t, quaternion=rr.Quaternion(xyzw=q)))
-        if frame is not None:
-            cam = frame.camera
-            rec.log(
-                "/world/camera/image",
-                rr.Pinhole(
-                    focal_length=[cam.fx, cam.fy],
-                    principal_point=[cam.cx, cam.cy],
-                    width=cam.width,
-                    height=cam.height,
-                    camera_xyz=rr.ViewCoordinates.RDF,
-                ),
-            )
-            if f % image_every == 0:
-                rec.log("/world/camera/image/rgb", rr.Image(frame.rgb, color_model="RGB"))
-                if frame.depth is not None:
-                    rec.log(
-                        "/world/camera/image/depth", rr.DepthImage(frame.depth, meter=frame.depth_units_per_m)
-                    )
-                n_images += 1
-        if track is not None and track.is_keyframe:
-            rec.set_time("keyframe", sequence=track.new_kf_id)
-            kf_pos[track.new_kf_id] = [float(v) for v in track.T_world_cam[:3, 3]]
-            rec.log(
-                "/logs/track",
-                rr.TextLog(
-                    f"frame {f}: keyframe {track.new_kf_id} ({track.note})", level=rr.TextLogLevel.INFO
-                ),
-            )
-        if track is not None:
-            rec.log("/metrics/track/inliers", rr.Scalars(float(track.n_inliers)))
-            rec.log("/metrics/track/match_frac", rr.Scalars(float(track.match_frac)))
-        _perception(rr, rec, bundle.messages, f, image_every)
-        _loops(rr, rec, bundle.messages, f, kf_pos, loops)
-        poses = bundle.messages.get("/optimize/poses")
-        if poses is not None:
-            rec.log(
-                "/world/trajectory/optimized_keyframes",
-                rr.LineStrips3D([poses.T_world_kf[:, :3, 3].tolist()], colors=[[200, 60, 200]], radii=0.006),
-            )
-            rec.log("/metrics/optimize/error_after", rr.Scalars(float(poses.error_after)))
-        if gt_traj:
-            rec.log(
-                "/world/trajectory/ground_truth",
-                rr.LineStrips3D([gt_traj], colors=[[60, 200, 60]], radii=0.005),
-            )
-        if track_traj:
-            rec.log(
-                "/world/trajectory/tracked",
-                rr.LineStrips3D([track_traj], colors=[[230, 120, 30]], radii=0.005),
-            )
-        n_frames += 1
+    totals = [next((c.count for c in log.channels() if c.topic == "/source/frame"), None) for log in runs]
+    total = None if any(t is None for t in totals) else sum(t for t in totals if t is not None)
+    clock = Clock()
+    done = [0]
+
+    def tick() -> None:
+        done[0] += 1
         if progress is not None:
-            progress(n_frames, total)
+            progress(done[0], total)
+
+    views = []
+    for log, prefix in zip(runs, prefixes, strict=True):
+        views.append(_write_run(rr, rec, log, prefix, clock, image_every, jpeg_quality, tick))
     rec.disconnect()
-    return ViewResult(out_path, n_frames, n_images, recording_id)
+    return ViewResult(out_path, views[0].frames, views[0].images, recording_id, tuple(views))
 
 
-def _perception(rr: Any, rec: Any, m: dict[str, Any], f: int, image_every: int) -> None:
-    """Detections as 2D boxes by role, tags and relation decisions as text, LLM exchanges as documents."""
-    tags = m.get("/perceive/tags")
-    if tags is not None:
-        rec.log("/logs/perceive/tags", rr.TextLog(f"frame {f}: " + ", ".join(tags.tags)))
-    llm = m.get("/perceive/llm")
-    if llm is not None:
-        parts = []
-        for e in llm.exchanges:
-            parts.append(
-                f"### {e.kind.value} ({e.status}, key {e.cassette_key[:12]}…)\n\n```json\n{e.parsed_json[:4000]}\n```"
-            )
-        rec.log("/llm/exchanges", rr.TextDocument("\n\n".join(parts), media_type="text/markdown"))
-    dets = m.get("/perceive/detections")
-    if dets is None:
-        return
-    if dets.detections:
-        rec.log(
-            "/world/camera/image/detections",
-            rr.Boxes2D(
-                array=[d.box_xyxy for d in dets.detections],
-                array_format=rr.Box2DFormat.XYXY,
-                labels=[f"{d.label} {d.score:.2f}" for d in dets.detections],
-                class_ids=[_ROLE_CLASS[d.role.value] for d in dets.detections],
-            ),
-        )
-    else:
-        rec.log("/world/camera/image/detections", rr.Clear(recursive=False))
-    for r in dets.relations:
-        child, parent = dets.detections[r.child_det], dets.detections[r.parent_det]
-        level = rr.TextLogLevel.WARN if r.status.value.startswith("ambiguous") else rr.TextLogLevel.DEBUG
-        rec.log(
-            "/logs/perceive/relations",
-            rr.TextLog(
-                f"frame {f}: {child.label}#{r.child_det} → {parent.label}#{r.parent_det} [{r.edge_type.value}] "
-                f"{r.status.value} contain {r.contain:.2f} mask {r.mask_contain:.2f}"
-                + (" selected" if r.selected else ""),
-                level=level,
-            ),
-        )
-    rec.log("/metrics/perceive/detections", rr.Scalars(float(len(dets.detections))))
+def _pose_row(T: np.ndarray) -> tuple[list[float], list[float]]:
+    """Translation and quaternion of a rigid pose (rerun draws a pinhole only under isometric transforms)."""
+    return [float(v) for v in T[:3, 3]], [float(v) for v in quat_xyzw_from_R(T[:3, :3])]
 
 
-def _loops(
+def _write_run(
     rr: Any,
     rec: Any,
-    m: dict[str, Any],
-    f: int,
-    kf_pos: dict[int, list[float]],
-    loops: list[tuple[list[float], list[float]]],
-) -> None:
-    """Loop candidates with scores, verification outcomes and gate decisions; added loops as 3D arrows."""
-    cands = m.get("/loop/candidates")
-    if cands is not None and cands.candidates:
-        text = ", ".join(f"kf {c.kf_id} {c.stream.value} {c.score:.3f}" for c in cands.candidates)
+    log: Log,
+    p: str,
+    clock: Clock,
+    image_every: int,
+    jpeg_quality: int,
+    tick: Callable[[], None],
+) -> RunView:
+    view: DisplayFrame = display_frame(log)
+    topics = set(log.logical_topics())
+    rec.log(f"{p}/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log(
+        f"{p}/description",
+        rr.TextDocument(f"**{log.path.name}**: {view.note}", media_type="text/markdown"),
+        static=True,
+    )
+    log_graph_legends(rr, rec, p)
+    cam = CameraImages(p, jpeg_quality)
+    cam.legends(rr, rec)
+    cols = Columns()
+    book = PoseBook()
+    loops = LoopPanel(p)
+    gt_pts: list[np.ndarray] = []
+    est_pts: list[np.ndarray] = []
+    snapshot = None
+    n_frames = 0
+    n_images = 0
+    for bundle in log.iter_frames([t for t in _TOPICS if t in topics]):
+        f, stamp = bundle.frame, bundle.stamp_ns
+        m = bundle.messages
+        clock.set(rec, f, stamp)
+        with_images = f % image_every == 0
+        frame = m.get("/sensor")
+        track = m.get("/track/result")
+        if frame is not None:
+            n_images += cam.frame(rr, rec, frame, with_images)
+            if frame.T_world_cam_gt is not None:
+                g = np.asarray(frame.T_world_cam_gt, dtype=np.float64)
+                gt_pts.append(g[:3, 3])
+                cols.add("point", f"{p}/world/trajectory/ground_truth/now", f, stamp, (g[:3, 3], None))
+                if track is None:
+                    cols.add("transform", f"{p}/world/camera", f, stamp, _pose_row(g))
+        if track is not None:
+            T = view.pose(track.T_world_cam)
+            est_pts.append(T[:3, 3])
+            cols.add("transform", f"{p}/world/camera", f, stamp, _pose_row(T))
+            cols.add("point", f"{p}/world/trajectory/estimate/now", f, stamp, (T[:3, 3], None))
+            cols.add("scalar", f"{p}/plots/track/inliers", f, stamp, float(track.n_inliers))
+            cols.add("scalar", f"{p}/plots/track/match_frac", f, stamp, float(track.match_frac))
+            if book.add_track(track):
+                cols.add(
+                    "point", f"{p}/world/trajectory/keyframes", f, stamp, (T[:3, 3], f"kf {track.new_kf_id}")
+                )
+                cols.add(
+                    "text",
+                    f"{p}/logs/track",
+                    f,
+                    stamp,
+                    (f"frame {f}: keyframe {track.new_kf_id} (ref {track.kf_id}; {track.note})", "INFO"),
+                )
+        dets = m.get("/perceive/detections")
+        if dets is not None:
+            cam.detections(rr, rec, dets, with_images)
+        log_perception_text(rr, rec, p, m, f, stamp, cols)
+        assoc = m.get("/map/association")
+        if assoc is not None:
+            log_association(rr, rec, p, assoc, cols, stamp)
+        post = m.get("/map/edge_posterior")
+        if post is not None:
+            log_posteriors(p, post, cols)
+        events = m.get("/map/events")
+        if events is not None:
+            log_map_events(p, events, cols)
+        snap = m.get("/map/graph")
+        if snap is not None:
+            snapshot = snap
+        upd = m.get("/optimize/poses")
+        if upd is not None:
+            before = {k: s.t for k, s in book.poses.items()}
+            book.add_update(upd)
+            loops.pose_update(rr, rec, upd, before, book, view, cols, stamp)
+        if snapshot is not None and (snap is not None or upd is not None):
+            log_graph(rr, rec, p, snapshot, book.poses, view)
+            cols.add("scalar", f"{p}/plots/map/nodes", f, stamp, float(len(snapshot.nodes)))
+            cols.add(
+                "scalar",
+                f"{p}/plots/map/committed_edges",
+                f,
+                stamp,
+                float(sum(e.status.value == "committed" for e in snapshot.edges)),
+            )
+        loops.frame(rr, rec, m, f, stamp, book, view, cols)
+        if "/source/frame" in m:
+            n_frames += 1
+            tick()
+    cols.send(rr, rec, clock)
+    world = f"{p}/world"
+    if gt_pts:
         rec.log(
-            "/logs/loop/candidates", rr.TextLog(f"frame {f}: keyframe {cands.query_kf} candidates: {text}")
+            f"{world}/trajectory/ground_truth",
+            rr.LineStrips3D([np.stack(gt_pts)], colors=[_GT], radii=0.004, labels=["ground truth"]),
+            static=True,
         )
-    ver = m.get("/loop/verification")
-    if ver is not None:
-        for v in ver.results:
-            level = rr.TextLogLevel.INFO if v.accepted else rr.TextLogLevel.DEBUG
-            rec.log(
-                "/logs/loop/verification",
-                rr.TextLog(
-                    f"frame {f}: kf {v.kf_query} ↔ kf {v.kf_match}: {v.reason} ({v.n_inliers}/{v.n_matches} inliers) {v.detail}",
-                    level=level,
-                ),
-            )
-    gate = m.get("/optimize/loops")
-    if gate is not None:
-        for d in gate.decisions:
-            level = rr.TextLogLevel.INFO if d.added else rr.TextLogLevel.WARN
-            rec.log(
-                "/logs/optimize/loop_gate",
-                rr.TextLog(f"frame {f}: loop kf {d.kf_query} ↔ kf {d.kf_match}: {d.reason}", level=level),
-            )
-            if d.added and d.kf_query in kf_pos and d.kf_match in kf_pos:
-                loops.append((kf_pos[d.kf_query], kf_pos[d.kf_match]))
-        if loops:
-            origins = [a for a, _ in loops]
-            vectors = [[b[i] - a[i] for i in range(3)] for a, b in loops]
-            rec.log(
-                "/world/loops",
-                rr.Arrows3D(origins=origins, vectors=vectors, colors=[[255, 40, 40]], radii=0.004),
-            )
+    if est_pts:
+        rec.log(
+            f"{world}/trajectory/estimate",
+            rr.LineStrips3D(
+                [np.stack(est_pts)], colors=[_EST], radii=0.004, labels=["estimate (tracking time)"]
+            ),
+            static=True,
+        )
+    if book.poses:
+        ks = sorted(book.poses)
+        rec.log(
+            f"{world}/keyframes",
+            rr.Points3D(
+                view.points(np.stack([book.poses[k].t for k in ks])),
+                labels=[f"kf {k}" for k in ks],
+                colors=[_KF],
+                radii=0.006,
+            ),
+            static=True,
+        )
+    if cam.labels:
+        cam.label_legend(rr, rec)
+    return RunView(log.path, p, n_frames, n_images, view.note)
