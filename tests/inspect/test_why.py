@@ -815,10 +815,10 @@ def test_reads_no_bulk_lane_channel(tiny_log: Path, monkeypatch: pytest.MonkeyPa
     requested: set[str] = set()
     original = Log.iter_raw
 
-    def spy(self: Log, topics: Any = None) -> Any:
+    def spy(self: Log, topics: Any = None, **kwargs: Any) -> Any:
         assert topics is not None, "a read of every channel"
         requested.update(topics)
-        return original(self, topics)
+        return original(self, topics, **kwargs)
 
     monkeypatch.setattr(Log, "iter_raw", spy)
     log = open_log(tiny_log)
