@@ -32,8 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from fslam.diff._read import TopicReader
+from fslam.diff.errors import DiffError
 from fslam.log.reader import Log, RawMessage
+from fslam.log.topics import TopicReader
 from fslam.msgs import (
     AssocGate,
     AssociationOutcome,
@@ -799,7 +800,7 @@ def first_divergent_decision(a: Log, b: Log, *, ignore: Sequence[str] = ()) -> D
     def keep(topic: str) -> bool:
         return not any(fnmatch.fnmatchcase(topic, p) for p in ignore)
 
-    ra, rb = TopicReader(a), TopicReader(b)
+    ra, rb = TopicReader(a, error=DiffError), TopicReader(b, error=DiffError)
     topics = tuple(t for t in DECISION_TOPICS if keep(t) and (ra.has(t) or rb.has(t)))
     read = (*topics, *(t for t in _TERM_TOPICS if keep(t)))
     changes = config_changes(a.run_info.config, b.run_info.config)

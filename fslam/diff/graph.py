@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from fslam.diff._read import TopicReader
 from fslam.diff.errors import DiffError
 from fslam.errors import FslamError
 from fslam.log.reader import Log, LogFile
+from fslam.log.topics import TopicReader
 from fslam.msgs import EdgeStatus, EdgeType, GraphSnapshot, PoseUpdate, TrackingResult
 
 __all__ = [
@@ -437,7 +437,7 @@ def load_graph(log: Log, at_frame: int | None = None) -> GraphView | None:
     """
     from fslam.eval.log_eval import keyframe_poses, node_world_box
 
-    reader = TopicReader(log)
+    reader = TopicReader(log, error=DiffError)
     if not reader.has(GRAPH_TOPIC):
         return None
     chosen = None

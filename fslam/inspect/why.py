@@ -24,7 +24,7 @@ import difflib
 import enum
 import math
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +33,7 @@ import numpy as np
 from fslam import msgs
 from fslam.inspect.errors import InspectError
 from fslam.log.reader import Log, RawMessage
+from fslam.log.topics import TopicReader
 from fslam.msgs import (
     AssocGate,
     AssociationBlock,
@@ -755,43 +756,6 @@ class LoopHistory:
         return {"kind": "loop", **_jsonable(self), "streams": self.streams()}
 
 
-# -- reading -------------------------------------------------------------------------------------------
-class _Reader:
-    """Raw reads of chosen logical topics and decoding of single messages."""
-
-    def __init__(self, log: Log) -> None:
-        self.log = log
-        self.present = log.logical_topics()
-        self._codecs: dict[str, Any] = {}
-        self._logical: dict[str, str] = {}
-
-    def has(self, topic: str) -> bool:
-        return topic in self.present
-
-    def raw(self, topics: Sequence[str]) -> Iterator[tuple[str, RawMessage]]:
-        """(logical topic, raw message) of the present topics, in (log time, frame) order."""
-        phys: list[str] = []
-        for t in topics:
-            if t not in self.present:
-                continue
-            codec = self.log.codec(t)
-            self._codecs[t] = codec
-            for p in codec.primary_topics():
-                self._logical[p] = t
-                phys.append(p)
-        for m in self.log.iter_raw(phys):
-            yield self._logical[m.topic], m
-
-    def decode(self, topic: str, m: RawMessage) -> Any:
-        try:
-            return self._codecs[topic].decode({m.topic: m.data}, m.sequence, m.log_time)
-        except msgs.MessageError as exc:
-            raise InspectError(f"{self.log.path}: topic {topic}, frame {m.sequence}: {exc}") from None
-
-    def read(self, topic: str) -> list[Any]:
-        return [self.decode(t, m) for t, m in self.raw([topic])]
-
-
 # -- node history --------------------------------------------------------------------------------------
 def _observation(o: msgs.NodeObservation, frame: int) -> Observation:
     return Observation(
@@ -959,7 +923,7 @@ def node_history(log: Log, node_id: str) -> NodeHistory:
     Raises:
         InspectError: The log has no mapper output, or no such node (the message lists close matches).
     """
-    reader = _Reader(log)
+    reader = TopicReader(log, error=InspectError)
     if not any(reader.has(t) for t in _NODE_TOPICS):
         raise InspectError(
             f"{log.path}: no mapper channels (/map/events, /map/association, /map/graph ...); "
@@ -1217,7 +1181,7 @@ def _holds(update: PoseUpdate, wanted: set[tuple[int, int]]) -> bool:
 
 
 def _pose_correction(
-    reader: _Reader, kf: int, added: Sequence[GateRow], updates: Sequence[PoseUpdate]
+    reader: TopicReader, kf: int, added: Sequence[GateRow], updates: Sequence[PoseUpdate]
 ) -> PoseCorrection | None:
     if not added:
         return None
@@ -1276,7 +1240,7 @@ def loop_history(log: Log, kf_id: int) -> LoopHistory:
         InspectError: The log has no ``/loop/candidates`` channel, or the keyframe was never a loop
             query (the message lists the nearest query keyframes).
     """
-    reader = _Reader(log)
+    reader = TopicReader(log, error=InspectError)
     if not reader.has(CANDIDATES_TOPIC):
         raise InspectError(f"{log.path}: no /loop/candidates channel; the log has no loop stage output")
     cands: list[LoopCandidates] = []

@@ -1,7 +1,8 @@
-"""Raw reads of chosen logical topics and decoding of single messages (shared by the diff modules).
+"""Raw reads of chosen logical topics and decoding of single messages (``fslam diff``, ``fslam why``).
 
 Only the named logical topics are read, so the chunk lanes they live in are the only ones
-decompressed: the map, loop and optimize topics are in the small lane, never next to an image.
+decompressed: the map, loop and optimize topics are in the small lane, never next to an image. A
+reader can skip a message by its raw bytes before paying for its decoding.
 """
 
 from __future__ import annotations
@@ -10,7 +11,8 @@ from collections.abc import Iterator, Sequence
 from typing import Any
 
 from fslam import msgs
-from fslam.diff.errors import DiffError
+from fslam.errors import FslamError
+from fslam.log.errors import LogError
 from fslam.log.reader import Log, RawMessage
 
 __all__ = ["TopicReader"]
@@ -19,8 +21,10 @@ __all__ = ["TopicReader"]
 class TopicReader:
     """Raw messages of logical topics of one log, and their decoding."""
 
-    def __init__(self, log: Log) -> None:
+    def __init__(self, log: Log, *, error: type[FslamError] = LogError) -> None:
+        """``error``: the exception type a message that does not decode raises (the caller's family)."""
         self.log = log
+        self.error = error
         self.present = log.logical_topics()
         self._codecs: dict[str, Any] = {}
         self._logical: dict[str, str] = {}
@@ -57,7 +61,7 @@ class TopicReader:
         try:
             return self._codecs[topic].decode({m.topic: m.data}, m.sequence, m.log_time)
         except msgs.MessageError as exc:
-            raise DiffError(f"{self.log.path}: topic {topic}, frame {m.sequence}: {exc}") from None
+            raise self.error(f"{self.log.path}: topic {topic}, frame {m.sequence}: {exc}") from None
 
     def read(self, topic: str) -> list[Any]:
         """Every decoded message of a single-channel logical topic, in frame order."""
