@@ -191,9 +191,9 @@ def replay(
 
       fslam replay run.mcap -o same.mcap
 
-      fslam replay run.mcap replays/no-context.toml -o ablation.mcap
+      fslam replay run.mcap replays/wo-temporal-edge-posterior.toml -o ablation.mcap
 
-      fslam replay run.mcap --from track --set track.kf_trans_m=0.5 -o b.mcap
+      fslam replay run.mcap --from track --set track.rgbd.kf_min_inliers=80 -o b.mcap
     """
     from fslam.log import open_log
     from fslam.pipeline import load_recipe
