@@ -54,7 +54,9 @@ def evaluator(out_dir: Path, *, quick: bool = False, say: Callable[[str], None] 
     results: dict[str, Any] = r.to_dict()
     for p, s in r.per_scene_s.items():
         say(f"{p}: {1e3 * s:.1f} ms per scene (median)")
-    return write_results(Path(out_dir), "eval", results, _markdown(results))
+    return write_results(
+        Path(out_dir), "eval", results, _markdown(results), config={"quick": quick, "repeats": repeats}
+    )
 
 
 def _markdown(r: dict[str, Any]) -> str:

@@ -61,7 +61,14 @@ def run_geometry(out_dir: Path, *, quick: bool = False, say: Callable[[str], Non
             row = {"solver": solver.value, **b.__dict__}
             results["pose_graph"].append(row)
             say(f"pose graph {solver.value} {b.n_keyframes} KF: {b.ms_per_keyframe:.2f} ms/keyframe")
-    return write_results(out_dir, "geometry", results, _geometry_md(results))
+    config = {
+        "quick": quick,
+        "repeats": repeats,
+        "synthetic_frames": n,
+        "pose_graph_sizes": list(sizes),
+        "solvers": [Solver.LM.value, Solver.ISAM2.value],
+    }
+    return write_results(out_dir, "geometry", results, _geometry_md(results), config=config)
 
 
 def _geometry_md(r: dict[str, Any]) -> str:
@@ -151,7 +158,8 @@ def run_world(out_dir: Path, *, quick: bool = False, say: Callable[[str], None] 
         "stage_ms_per_frame": {k: 1000 * v / max(r.frames, 1) for k, v in r.stage_wall_s.items()},
     }
     say(f"recording {r.frames} kitchen frames: {wall:.1f} s")
-    return write_results(out_dir, "world", results, _world_md(results))
+    config = {"quick": quick, "render_frames": n, "recording_frames": frames, "preset": "synthetic-kitchen"}
+    return write_results(out_dir, "world", results, _world_md(results), config=config)
 
 
 def _world_md(r: dict[str, Any]) -> str:

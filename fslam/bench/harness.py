@@ -1225,7 +1225,7 @@ def run_benchmark(
     from fslam.bench import plots
 
     results["plots"] = plots.write_suite_plots(out_dir, results, _trajectories(spec, seqs))
-    write_results(out_dir, spec.name, results, _markdown(spec, results))
+    write_results(out_dir, spec.name, results, _markdown(spec, results), config={"suite": spec.to_dict()})
     say(f"suite {spec.name}: {wall:.0f} s; results in {out_dir}")
     return BenchReport(out_dir, results, wall, counters)
 

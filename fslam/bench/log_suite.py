@@ -622,7 +622,15 @@ def run(out_dir: Path, *, quick: bool = False, say: Callable[[str], None] = lamb
                     f"map-replay read: {m['chunks_read']} of {m['chunks_total']} chunks, "
                     f"{m['mb_decompressed']:.1f} of {m['mb_total']:.1f} MB decompressed"
                 )
-    return write_results(out_dir, "log", results, _markdown(results))
+    config = {
+        "quick": quick,
+        "frames": n,
+        "resolution": [640, 480],
+        "compressions": [c.value for c in (Compression.NONE, Compression.LZ4, Compression.ZSTD)],
+        "image_formats": [f.value for f in (ImageFormat.PNG, ImageFormat.RAW)],
+        "overhead_repeats": 2 if quick else 5,
+    }
+    return write_results(out_dir, "log", results, _markdown(results), config=config)
 
 
 def _markdown(r: dict[str, Any]) -> str:

@@ -970,6 +970,7 @@ def run(
     spec = load_suite(suite, quick=quick)
     scfg = speed if speed is not None else (QUICK_SPEED if quick else SpeedConfig())
     cache = Path(cache_dir) if cache_dir is not None else _default_cache_dir(spec)
+    config = {"part": part, "quick": quick, "suite": spec.to_dict(), "speed": scfg.to_dict()}
     t0 = time.perf_counter()
     if part == "speed":
         results = _previous_part1(Path(out_dir))
@@ -983,7 +984,7 @@ def run(
         results["mapper_wall_s"] = time.perf_counter() - t0
         md = suite_markdown(spec, results).rstrip("\n").split("\n")
         md += ["", *rt_md, "", f"Part 1 took {results['wall_s']:.0f} s; part 2 (speed) was not run.", ""]
-        write_results(Path(out_dir), "mapper", results, "\n".join(md))
+        write_results(Path(out_dir), "mapper", results, "\n".join(md), config=config)
         say(f"mapper: part 1 in {results['mapper_wall_s']:.0f} s; results in {out_dir}")
         return Path(out_dir)
     t1 = time.perf_counter()
@@ -1018,6 +1019,6 @@ def run(
             f"`{results['code_part2']['run'][:12]}` (`results.json` keys `code_part1`, `code_part2`).",
             "",
         ]
-    write_results(Path(out_dir), "mapper", results, "\n".join(md))
+    write_results(Path(out_dir), "mapper", results, "\n".join(md), config=config)
     say(f"mapper: {results['mapper_wall_s']:.0f} s; results in {out_dir}")
     return Path(out_dir)

@@ -7,14 +7,15 @@ import inspect
 import json
 import os
 import platform
-from collections.abc import Callable
+import subprocess
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 from fslam import __version__
 from fslam.errors import FslamError
 
-__all__ = ["SUITES", "BenchError", "environment", "run_suite", "write_results"]
+__all__ = ["SUITES", "BenchError", "environment", "git_state", "run_suite", "suite_dir", "write_results"]
 
 #: Suite name → "module:function"; the function takes (out_dir, quick, say) and returns the result dir.
 SUITES: dict[str, str] = {
@@ -32,8 +33,30 @@ class BenchError(FslamError):
     """A benchmark suite cannot run."""
 
 
+def _git(args: list[str], cwd: Path) -> str | None:
+    try:
+        r = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=20, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return r.stdout if r.returncode == 0 else None
+
+
+def git_state(path: Path | None = None) -> dict[str, Any] | None:
+    """``{"commit": HEAD, "dirty": bool}`` of the git checkout holding ``path`` (default: fslam's code).
+
+    ``dirty`` is true when tracked files differ from ``HEAD`` (untracked files do not count). None
+    outside a git checkout or without git.
+    """
+    where = Path(path) if path is not None else Path(__file__).resolve().parent
+    head = _git(["rev-parse", "HEAD"], where)
+    if head is None:
+        return None
+    status = _git(["status", "--porcelain", "--untracked-files=no"], where)
+    return {"commit": head.strip(), "dirty": bool(status and status.strip())}
+
+
 def environment() -> dict[str, Any]:
-    """The machine and library versions a result was measured with."""
+    """The machine, library versions and git commit (when in a checkout) a result was measured with."""
     cpu = platform.processor() or ""
     try:
         with open("/proc/cpuinfo") as f:
@@ -47,7 +70,7 @@ def environment() -> dict[str, Any]:
     import numpy
     import zstandard
 
-    return {
+    env: dict[str, Any] = {
         "fslam": __version__,
         "python": platform.python_version(),
         "cpu": cpu,
@@ -56,12 +79,29 @@ def environment() -> dict[str, Any]:
         "mcap": getattr(mcap, "__version__", "?"),
         "zstandard": zstandard.__version__,
     }
+    git = git_state()
+    if git is not None:
+        env["git"] = git
+    return env
 
 
-def write_results(directory: Path, name: str, results: dict[str, Any], markdown: str) -> Path:
-    """Write ``results.json`` and ``README.md`` of a suite into ``directory``."""
+def write_results(
+    directory: Path,
+    name: str,
+    results: dict[str, Any],
+    markdown: str,
+    *,
+    config: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write ``results.json`` and ``README.md`` of a suite into ``directory``.
+
+    ``results.json`` holds ``suite``, ``environment`` (machine, versions, git commit and dirty flag),
+    ``config`` (the settings the suite resolved and ran with, when given) and ``results``.
+    """
     directory.mkdir(parents=True, exist_ok=True)
-    payload = {"suite": name, "environment": environment(), "results": results}
+    payload: dict[str, Any] = {"suite": name, "environment": environment(), "results": results}
+    if config is not None:
+        payload["config"] = dict(config)
     (directory / "results.json").write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
     env = payload["environment"]
     header = (
@@ -73,6 +113,32 @@ def write_results(directory: Path, name: str, results: dict[str, Any], markdown:
     return directory
 
 
+def suite_dir(name: str, out_dir: Path) -> Path:
+    """The directory a suite writes into: ``out_dir/<suite>`` (a suite TOML: its file stem)."""
+    return Path(out_dir) / (name if name in SUITES else Path(name).stem)
+
+
+def _check_overwrite(target: Path, *, force: bool, part: str) -> None:
+    """Refuse to write into an existing non-empty results directory unless ``force``."""
+    if force or not target.is_dir() or not any(target.iterdir()):
+        return
+    tracked = _git(["ls-files", "--", "."], target)
+    what = (
+        "committed results (tracked by git)" if tracked and tracked.strip() else "results of an earlier run"
+    )
+    if part == "speed":
+        msg = (
+            f"{target} holds {what}; --part speed rewrites its results.json in place (keeping part 1 and "
+            "replacing the speed section), so it needs --force"
+        )
+    else:
+        msg = (
+            f"{target} holds {what} and would be overwritten; pass --force to replace them, or choose "
+            "another --out (e.g. --out /tmp/bench)"
+        )
+    raise BenchError(msg)
+
+
 def run_suite(
     name: str,
     out_dir: Path,
@@ -81,11 +147,16 @@ def run_suite(
     say: Callable[[str], None] = lambda _s: None,
     progress: Callable[[int, int | None, str], None] | None = None,
     part: str = "all",
+    force: bool = False,
 ) -> Path:
     """Run a suite (registered, or a suite TOML by name or path) and write its results under ``out_dir``.
 
     ``part`` selects a part of a suite that has parts (``mapper``: all, quality, speed); other suites
     take only ``all``.
+
+    Raises:
+        BenchError: ``out_dir/<suite>`` exists and is not empty (its results would be overwritten;
+            ``--part speed`` always rewrites one) and ``force`` is not set, or the suite cannot run.
     """
     target = SUITES.get(name)
     fn_takes_part = False
@@ -94,6 +165,7 @@ def run_suite(
         fn_takes_part = "part" in inspect.signature(getattr(importlib.import_module(module), func)).parameters
     if part != "all" and not fn_takes_part:
         raise BenchError(f"bench {Path(name).stem}: --part {part} is for the mapper suite only")
+    _check_overwrite(suite_dir(name, out_dir), force=force, part=part)
     if target is None:
         from fslam.bench.harness import find_suite, run_toml_suite
 

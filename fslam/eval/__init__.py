@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from fslam.eval.ate import (
     AlignMode,
+    Association,
     AteConfig,
     AteError,
     AteResult,
     Trajectory,
     associate,
+    associate_nearest,
     compute_ate,
     m_to_mm,
     read_tum_trajectory,
@@ -17,11 +19,13 @@ from fslam.eval.ate import (
 
 __all__ = [
     "AlignMode",
+    "Association",
     "AteConfig",
     "AteError",
     "AteResult",
     "Trajectory",
     "associate",
+    "associate_nearest",
     "compute_ate",
     "m_to_mm",
     "read_tum_trajectory",

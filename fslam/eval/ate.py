@@ -3,8 +3,10 @@
 Protocol (as ``evo_ape tum gt est -as``, the MASt3R-SLAM / Functional-SLAM recipe):
 
 1. associate every estimated pose with the ground-truth pose nearest in time, within ``max_diff_s``
-   (0.01 s, evo's default) after adding ``offset_s`` to the estimate's stamps; pairs are made one to
-   one, closest first (like TUM's ``associate.py``);
+   (0.01 s, evo's default) after adding ``offset_s`` to the estimate's stamps; by default pairs are
+   made one to one, closest first (like TUM's ``associate.py``); ``association = "nearest"`` is evo's
+   convention instead (each pose of the shorter trajectory takes its nearest stamp in the other, which
+   may be taken more than once; see :class:`Association`);
 2. align the estimated positions to the ground truth with Umeyama's method, with scale (``sim3``),
    without (``se3``) or not at all (``none``);
 3. report RMSE, mean, median, max, min and standard deviation of the position residuals in metres.
@@ -19,6 +21,7 @@ import math
 from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,11 +33,13 @@ from fslam.geom.sim3 import Sim3, umeyama
 
 __all__ = [
     "AlignMode",
+    "Association",
     "AteConfig",
     "AteError",
     "AteResult",
     "Trajectory",
     "associate",
+    "associate_nearest",
     "compute_ate",
     "m_to_mm",
     "read_tum_trajectory",
@@ -54,6 +59,20 @@ class AlignMode(enum.StrEnum):
     NONE = "none"
 
 
+class Association(enum.StrEnum):
+    """How estimated and ground-truth stamps are paired.
+
+    ``ONE_TO_ONE`` (fslam's default): candidate pairs within the tolerance are taken closest first, and
+    every stamp of either trajectory is used at most once. ``NEAREST`` (evo 1.38.1,
+    ``sync.associate_trajectories``): every stamp of the *shorter* trajectory (the estimate when both
+    have as many) takes the nearest stamp of the other one (the earlier one on a tie) if it lies within
+    the tolerance; a stamp of the longer trajectory may be taken more than once.
+    """
+
+    ONE_TO_ONE = "one_to_one"
+    NEAREST = "nearest"
+
+
 @dataclass(frozen=True)
 class AteConfig:
     """Settings of the ATE evaluation (section ``eval.ate``)."""
@@ -63,6 +82,9 @@ class AteConfig:
         0.01, "Largest stamp difference of an associated pair (seconds; evo default)."
     )
     offset_s: float = setting(0.0, "Offset added to the estimate's stamps before association (seconds).")
+    association: Association = setting(
+        Association.ONE_TO_ONE, "Stamp pairing: one_to_one (fslam) or nearest (evo; stamps may be reused)."
+    )
 
     def __post_init__(self) -> None:
         check_range("eval.ate.max_diff_s", self.max_diff_s, lo=0.0)
@@ -152,6 +174,21 @@ class AteResult:
         """RMSE in millimetres (the unit the paper reports)."""
         return m_to_mm(self.rmse_m)
 
+    def to_json(self) -> dict[str, Any]:
+        """Statistics, pair count and alignment as plain JSON values (no per-pair arrays)."""
+        return {
+            "align": self.align.value,
+            "n_pairs": self.n_pairs,
+            "rmse_m": self.rmse_m,
+            "rmse_mm": self.rmse_mm,
+            "mean_m": self.mean_m,
+            "median_m": self.median_m,
+            "max_m": self.max_m,
+            "min_m": self.min_m,
+            "std_m": self.std_m,
+            "scale": float(self.alignment.scale),
+        }
+
 
 def m_to_mm(value_m: float) -> float:
     """Metres to millimetres."""
@@ -202,6 +239,54 @@ def associate(
     return arr[:, 0], arr[:, 1]
 
 
+def _nearest(query: np.ndarray, ref: np.ndarray, tol: int) -> tuple[np.ndarray, np.ndarray]:
+    """For every ``query`` stamp the index of the nearest ``ref`` stamp (lowest index on a tie) within ``tol``."""
+    order = np.argsort(ref, kind="stable")
+    rs = ref[order]
+    right = np.clip(np.searchsorted(rs, query, side="left"), 0, len(rs) - 1)
+    left = np.clip(right - 1, 0, len(rs) - 1)
+    # the first sorted position of a value holds its lowest original index (the sort is stable)
+    left = np.searchsorted(rs, rs[left], side="left")
+    right = np.searchsorted(rs, rs[right], side="left")
+    dl = np.abs(query - rs[left])
+    dr = np.abs(query - rs[right])
+    il, ir = order[left], order[right]
+    pick_left = (dl < dr) | ((dl == dr) & (il < ir))
+    idx = np.where(pick_left, il, ir)
+    d = np.where(pick_left, dl, dr)
+    keep = np.flatnonzero(d <= tol)
+    return keep.astype(np.int64), idx[keep].astype(np.int64)
+
+
+def associate_nearest(
+    est_stamp_ns: np.ndarray, gt_stamp_ns: np.ndarray, *, max_diff_s: float, offset_s: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """evo's association: nearest stamp with reuse, driven by the shorter trajectory.
+
+    Every stamp of the shorter trajectory (the estimate when both are as long) is paired with the
+    nearest stamp of the other (the lowest index on a tie) when ``|Δt| <= max_diff_s``; stamps of the
+    longer trajectory may be paired more than once (as ``evo.core.sync.associate_trajectories``).
+
+    Args:
+        est_stamp_ns: Estimated stamps (ns).
+        gt_stamp_ns: Ground-truth stamps (ns).
+        max_diff_s: Largest accepted |Δt| (seconds, inclusive).
+        offset_s: Added to the estimated stamps first.
+
+    Returns:
+        ``(est_index, gt_index)`` in the order of the shorter trajectory.
+    """
+    est = np.asarray(est_stamp_ns, dtype=np.int64) + round(offset_s * 1e9)
+    gt = np.asarray(gt_stamp_ns, dtype=np.int64)
+    if len(est) == 0 or len(gt) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    tol = round(max_diff_s * 1e9)
+    if len(gt) >= len(est):
+        return _nearest(est, gt, tol)
+    ig, ie = _nearest(gt, est, tol)
+    return ie, ig
+
+
 def compute_ate(est: Trajectory, gt: Trajectory, config: AteConfig | None = None) -> AteResult:
     """ATE of ``est`` against ``gt`` (see the module docstring).
 
@@ -209,7 +294,8 @@ def compute_ate(est: Trajectory, gt: Trajectory, config: AteConfig | None = None
         AteError: No pose pairs within the tolerance, or too few for the alignment.
     """
     cfg = config if config is not None else AteConfig()
-    ie, ig = associate(est.stamp_ns, gt.stamp_ns, max_diff_s=cfg.max_diff_s, offset_s=cfg.offset_s)
+    pair = associate_nearest if cfg.association is Association.NEAREST else associate
+    ie, ig = pair(est.stamp_ns, gt.stamp_ns, max_diff_s=cfg.max_diff_s, offset_s=cfg.offset_s)
     if len(ie) == 0:
         raise AteError(
             f"ATE: no estimated pose has a ground-truth stamp within {cfg.max_diff_s} s "

@@ -17,7 +17,7 @@ import json
 import math
 import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -338,10 +338,21 @@ def log_ground_truth_graph(log: Log) -> Any | None:
     return build_ground_truth(scene_id, annotations, relations, points, frame="world")
 
 
-def evaluate_log(log: Log, config: LogEvalConfig | None = None) -> LogEvaluation:
-    """ATE (optimised and odometry-only) and, when the log has a graph and ground truth, graph Recall@K."""
+def evaluate_log(
+    log: Log, config: LogEvalConfig | None = None, *, ground_truth: Trajectory | None = None
+) -> LogEvaluation:
+    """ATE (optimised and odometry-only) and, when the log has a graph and ground truth, graph Recall@K.
+
+    Args:
+        log: The log.
+        config: Evaluation settings.
+        ground_truth: A ground-truth trajectory from outside the log (e.g. a TUM file, on the log's
+            stamps); it replaces the log's ``/gt/pose`` for the ATE (and the graph alignment).
+    """
     cfg = config if config is not None else LogEvalConfig()
     traj = log_trajectories(log, frames=cfg.frames)
+    if ground_truth is not None:
+        traj = replace(traj, ground_truth=ground_truth)
     ate: dict[str, AteResult] = {}
     if traj.ground_truth is not None:
         ate["optimized"] = compute_ate(traj.optimized, traj.ground_truth, cfg.ate)
