@@ -105,6 +105,11 @@ def _resolve_recording(spec: str) -> tuple[str, str, list[Any]]:
     raise ConfigError(f"{spec!r} is neither a preset (recorders/*.toml) nor a source kind; known: {known}")
 
 
+def _stage_list(stages: list[tuple[str, str, Any]]) -> str:
+    """``source (live), perceive (live; simulated tagger, LLM, segmenter), ...``."""
+    return ", ".join(f"{n} ({m}{'; simulated ' + ', '.join(sim) if sim else ''})" for n, m, sim in stages)
+
+
 @app.command()
 def record(
     source: Annotated[
@@ -127,7 +132,7 @@ def record(
 
       fslam record synthetic-kitchen -o run.mcap --set run.seed=3
 
-      fslam record tum:../shared/data/tum_fr3_cabinet -o cabinet.mcap
+      fslam record tum:path/to/tum_fr3_cabinet -o cabinet.mcap
     """
     from fslam.pipeline import load_recipe
     from fslam.pipeline import record as run_record
@@ -151,6 +156,7 @@ def record(
         raise _fail(exc) from None
     note = "" if result.status == "complete" else f" ({result.status}; the log is complete)"
     out.print(f"recorded {result.frames} frames to {result.path}{note}")
+    out.print("stages: " + _stage_list([(s.name, s.mode.value, s.simulated) for s in result.stages]))
 
 
 @app.command()
@@ -168,7 +174,9 @@ def replay(
     from_stage: Annotated[
         str | None,
         typer.Option(
-            "--from", help="First stage to recompute (default: a recipe's [replay] from, else map)."
+            "--from",
+            help="First stage to recompute (default: the last recipe's [replay] from, else map when the "
+            "pipeline has it, else its first stage).",
         ),
     ] = None,
     standalone: Annotated[
@@ -191,7 +199,7 @@ def replay(
 
       fslam replay run.mcap -o same.mcap
 
-      fslam replay run.mcap replays/wo-temporal-edge-posterior.toml -o ablation.mcap
+      fslam replay run.mcap wo-temporal-edge-posterior -o ablation.mcap
 
       fslam replay run.mcap --from track --set track.rgbd.kf_min_inliers=80 -o b.mcap
     """
@@ -239,7 +247,7 @@ def info(
     log: Annotated[Path, typer.Argument(help="The log.")],
     json_: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
-    """Channels, counts, duration, stages (live / replayed), overlay chain, truncation.
+    """Channels (count, duration and rate of each), duration, stages (live / replayed), overlay chain, truncation.
 
     [bold]Example[/]
 
@@ -268,7 +276,7 @@ def info(
         f"{li.frames} frames, {li.message_count} messages, {li.duration_s:.2f} s"
         + (f", end: {li.end_status}" if li.end_status else "")
     )
-    out.print("stages: " + ", ".join(f"{n} ({m})" for n, m in li.stages))
+    out.print("stages: " + _stage_list([(n, m, li.simulated.get(n, ())) for n, m in li.stages]))
     if len(li.chain) > 1:
         out.print(
             "overlay chain: "
@@ -277,10 +285,19 @@ def info(
             )
         )
     table = Table(show_edge=False, pad_edge=False)
-    for col in ("topic", "schema", "v", "messages", "stage", "file"):
+    for col in ("topic", "schema", "v", "messages", "seconds", "Hz", "stage", "file"):
         table.add_column(col)
     for c in li.channels:
-        table.add_row(c.topic, c.schema, str(c.version or ""), str(c.count), c.stage, Path(c.file).name)
+        table.add_row(
+            c.topic,
+            c.schema,
+            str(c.version or ""),
+            str(c.count),
+            "" if c.duration_s is None else f"{c.duration_s:.2f}",
+            "" if c.rate_hz is None else f"{c.rate_hz:.1f}",
+            c.stage,
+            Path(c.file).name,
+        )
     out.print(table)
     if li.attachments:
         out.print("attachments: " + ", ".join(li.attachments))
@@ -576,6 +593,85 @@ def demo(
     out.print(f"demo files in {report.directory}")
 
 
+@app.command()
+def ate(
+    gt: Annotated[Path, typer.Argument(help="Ground-truth TUM trajectory (timestamp tx ty tz qx qy qz qw).")],
+    est: Annotated[Path, typer.Argument(help="Estimated TUM trajectory.")],
+    align: Annotated[
+        str, typer.Option("--align", help="Umeyama alignment: sim3 (with scale), se3 or none.")
+    ] = "sim3",
+    t_max_diff: Annotated[
+        float, typer.Option("--t-max-diff", help="Largest stamp difference of a pair (seconds).")
+    ] = 0.01,
+    t_offset: Annotated[
+        float, typer.Option("--t-offset", help="Added to the estimate's stamps before association (seconds).")
+    ] = 0.0,
+    association: Annotated[
+        str,
+        typer.Option(
+            "--association",
+            help="one_to_one (fslam: every stamp used once, closest pairs first) or nearest (evo: each pose "
+            "of the shorter trajectory takes its nearest stamp, which may be reused).",
+        ),
+    ] = "one_to_one",
+    json_: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """ATE (position RMSE after alignment) of a TUM trajectory against a TUM ground truth.
+
+    The same association, Umeyama alignment and statistics as `fslam eval` (docs/evaluation.md, ATE).
+
+    [bold]Examples[/]
+
+      fslam ate groundtruth.txt estimate.txt
+
+      fslam ate groundtruth.txt estimate.txt --align se3 --t-max-diff 0.02 --association nearest --json
+    """
+    from fslam.eval.ate import AlignMode, Association, AteConfig, compute_ate, read_tum_trajectory
+
+    try:
+        mode = AlignMode(align)
+    except ValueError:
+        raise typer.BadParameter(f"{align!r}: expected sim3, se3 or none", param_hint="--align") from None
+    try:
+        pairing = Association(association)
+    except ValueError:
+        raise typer.BadParameter(
+            f"{association!r}: expected one_to_one or nearest", param_hint="--association"
+        ) from None
+    try:
+        cfg = AteConfig(align=mode, max_diff_s=t_max_diff, offset_s=t_offset, association=pairing)
+        g = read_tum_trajectory(gt)
+        e = read_tum_trajectory(est)
+        r = compute_ate(e, g, cfg)
+    except FslamError as exc:
+        raise _fail(exc) from None
+    if json_:
+        payload = {
+            "ground_truth": str(gt),
+            "estimate": str(est),
+            "n_ground_truth": len(g),
+            "n_estimate": len(e),
+            "association": pairing.value,
+            "t_max_diff_s": t_max_diff,
+            "t_offset_s": t_offset,
+            **r.to_json(),
+        }
+        out.print_json(json.dumps(payload))
+        return
+    out.print(
+        f"[bold]{est}[/] against [bold]{gt}[/]: {r.n_pairs} pairs ({len(e)} estimated, {len(g)} ground-truth "
+        f"poses; {pairing.value} within {t_max_diff} s)"
+    )
+    t = Table(title=f"ATE ({mode.value} alignment)", show_edge=False, pad_edge=False)
+    for col in ("RMSE m", "mean m", "median m", "max m", "min m", "std m", "scale"):
+        t.add_column(col)
+    t.add_row(
+        *(f"{v:.6f}" for v in (r.rmse_m, r.mean_m, r.median_m, r.max_m, r.min_m, r.std_m)),
+        f"{r.alignment.scale:.6f}",
+    )
+    out.print(t)
+
+
 def _pct(r: Any) -> str:
     v = r.value
     return "—" if v is None else f"{100 * v:.1f}"
@@ -592,23 +688,32 @@ def eval_(
         Path | None,
         typer.Option("--tum-out", help="Write estimate / odometry / ground truth TUM files here."),
     ] = None,
+    gt: Annotated[
+        Path | None,
+        typer.Option("--gt", help="Ground-truth TUM trajectory to use instead of the log's /gt/pose."),
+    ] = None,
 ) -> None:
     """ATE (loop-closed and odometry-only) and node / triplet Recall@K of the final graph.
+
+    The ground truth is the log's own (/gt/pose) unless --gt names a TUM file on the log's stamps.
 
     [bold]Examples[/]
 
       fslam eval run.mcap
 
       fslam eval run.mcap --set ate.align=se3 --set frames=all --json
+
+      fslam eval run.mcap --gt groundtruth.txt
     """
     from fslam.config import apply_set
-    from fslam.eval.ate import write_tum_trajectory
+    from fslam.eval.ate import read_tum_trajectory, write_tum_trajectory
     from fslam.eval.log_eval import LogEvalConfig, evaluate_log
     from fslam.log import open_log
 
     try:
         cfg = apply_set(LogEvalConfig(), list(set_ or []))
-        ev = evaluate_log(open_log(log), cfg)
+        external = read_tum_trajectory(gt) if gt is not None else None
+        ev = evaluate_log(open_log(log), cfg, ground_truth=external)
         if tum_out is not None:
             tum_out.mkdir(parents=True, exist_ok=True)
             files = [("estimate", ev.trajectories.optimized), ("odometry", ev.trajectories.odometry)]
@@ -626,6 +731,8 @@ def eval_(
         out.print_json(json.dumps(ev.to_json()))
         return
     out.print(f"[bold]{ev.path}[/]  ({ev.frames.value}, {ev.trajectories.n_pose_updates} pose updates)")
+    if gt is not None:
+        out.print(f"ground truth: {gt} ({len(external or ())} poses)")
     if ev.ate:
         t = Table(title=f"ATE ({cfg.ate.align.value} alignment)", show_edge=False, pad_edge=False)
         for col in ("trajectory", "pairs", "RMSE mm", "mean mm", "median mm", "max mm", "scale"):
@@ -788,21 +895,30 @@ def bench(
         str,
         typer.Option(
             "--part",
-            help="mapper only: all; quality (part 1 alone); speed (part 2 alone, keeping part 1 of the results.json in --out).",
+            help="mapper only: all; quality (part 1 alone); speed (part 2 alone, keeping part 1 of the results.json in --out; needs --force).",
         ),
     ] = "all",
+    force: Annotated[
+        bool,
+        typer.Option(
+            "--force", help="Overwrite the results already in --out/<suite>/ (e.g. the committed ones)."
+        ),
+    ] = False,
 ) -> None:
     """Run a benchmark suite and write its results (README.md tables, results.json, plots) under --out/<suite>/.
 
+    An existing, non-empty --out/<suite>/ (such as the committed benchmarks/results/<suite>/) is only
+    overwritten with --force; results.json records the git commit and the suite's resolved config.
+
     [bold]Examples[/]
 
-      fslam bench log
+      fslam bench log --out /tmp/bench
 
-      fslam bench synthetic
+      fslam bench synthetic --force
 
       fslam bench benchmarks/suites/quick.toml --out /tmp/bench
 
-      fslam bench mapper --part speed
+      fslam bench mapper --part speed --force
     """
     from fslam.bench import run_suite
 
@@ -812,7 +928,9 @@ def bench(
             def progress(done: int, total: int | None, label: str = "") -> None:
                 update(done, total)
 
-            path = run_suite(suite, out_dir, quick=quick, say=out.print, progress=progress, part=part)
+            path = run_suite(
+                suite, out_dir, quick=quick, say=out.print, progress=progress, part=part, force=force
+            )
     except FslamError as exc:
         raise _fail(exc) from None
     out.print(f"results in {path}")

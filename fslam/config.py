@@ -27,6 +27,7 @@ from typing import Any, TypeVar
 from fslam.errors import ConfigError
 
 __all__ = [
+    "RangeError",
     "SettingInfo",
     "apply_overrides",
     "apply_set",
@@ -231,6 +232,11 @@ def apply_overrides(cfg: T, overrides: Mapping[str, Any], *, source: str, prefix
             changes[name] = _coerce(value, hints[name], key, source)
     try:
         return replace(cfg, **changes)  # type: ignore[type-var]
+    except RangeError as exc:
+        leaf = exc.field.split(" ", 1)[0]  # "sim_llm_model (length)" checks the field sim_llm_model
+        if not prefix or leaf not in by_name:  # a root config, or a check across sections, keeps the name
+            raise ConfigError(f"{source}: {exc}") from None
+        raise ConfigError(f"{source}: '{prefix}{exc.field}' {exc.detail}") from None
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
 
@@ -274,14 +280,32 @@ def config_from_dict(cls: type[T], data: Mapping[str, Any], *, source: str) -> T
     return apply_overrides(cls(), data, source=source)
 
 
+class RangeError(ConfigError):
+    """A config value out of its range, raised by :func:`check_range`.
+
+    Attributes:
+        field: The field of the checked dataclass (the last part of the name given to ``check_range``).
+        detail: What is wrong, without the key (``must be >= 0.0, got -1.0``).
+    """
+
+    def __init__(self, name: str, detail: str) -> None:
+        super().__init__(f"'{name}' {detail}")
+        self.field = name.rsplit(".", 1)[-1]
+        self.detail = detail
+
+
 def check_range(name: str, value: float, *, lo: float | None = None, hi: float | None = None) -> None:
-    """Raise ConfigError unless ``lo <= value <= hi`` (and finite)."""
+    """Raise :class:`RangeError` unless ``lo <= value <= hi`` (and finite).
+
+    ``name`` should be the full dotted key; when the config is resolved within a larger one
+    (:func:`apply_overrides`), the message is rewritten with the key derived from the config path.
+    """
     if isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError(f"'{name}' must be finite, got {value!r}")
+        raise RangeError(name, f"must be finite, got {value!r}")
     if lo is not None and value < lo:
-        raise ConfigError(f"'{name}' must be >= {lo}, got {value!r}")
+        raise RangeError(name, f"must be >= {lo}, got {value!r}")
     if hi is not None and value > hi:
-        raise ConfigError(f"'{name}' must be <= {hi}, got {value!r}")
+        raise RangeError(name, f"must be <= {hi}, got {value!r}")
 
 
 def strip_redacted(data: Mapping[str, Any]) -> dict[str, Any]:

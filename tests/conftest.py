@@ -17,15 +17,27 @@ from fslam.pipeline import record
 from tests.pipeline.toy import PIPELINE_PATH, SOURCE_SETTINGS
 
 REPO = Path(__file__).resolve().parents[1]
+#: Environment variable naming the shared data folder (checked before ``../shared/data``).
+SHARED_DATA_ENV = "FSLAM_SHARED_DATA"
 SHARED_DATA = REPO.parent / "shared" / "data"
 
 
+def shared_data_dirs() -> list[Path]:
+    """Where shared datasets are looked for: ``$FSLAM_SHARED_DATA`` (when set), then ``../shared/data``."""
+    env = os.environ.get(SHARED_DATA_ENV, "")
+    return [Path(env), SHARED_DATA] if env else [SHARED_DATA]
+
+
 def shared_data(name: str) -> Path:
-    """A dataset under ../shared/data, or skip the test with the reason."""
-    p = SHARED_DATA / name
-    if not p.is_dir():
-        pytest.skip(f"shared dataset {name} not found at {p} (CI always has ../shared/data)")
-    return p
+    """A shared dataset folder, or skip the test with the reason."""
+    dirs = shared_data_dirs()
+    for d in dirs:
+        if (d / name).is_dir():
+            return d / name
+    where = " or ".join(str(d / name) for d in dirs)
+    pytest.skip(
+        f"shared dataset {name} not found at {where}; set {SHARED_DATA_ENV} to the folder that holds it"
+    )
 
 
 def rerun_cli() -> str:

@@ -13,7 +13,12 @@ __all__ = ["ChannelSummary", "LogInfo", "log_info"]
 
 @dataclass(frozen=True)
 class ChannelSummary:
-    """One channel in the info table."""
+    """One channel in the info table.
+
+    ``first_ns`` / ``last_ns`` are the channel's first and last log times (from the chunk and message
+    indexes, no message is read; None without messages); ``duration_s`` is their difference and
+    ``rate_hz`` is ``(count - 1) / duration_s`` (None with fewer than 2 messages or no duration).
+    """
 
     topic: str
     schema: str
@@ -22,6 +27,10 @@ class ChannelSummary:
     stage: str
     role: str
     file: str
+    first_ns: int | None = None
+    last_ns: int | None = None
+    duration_s: float | None = None
+    rate_hz: float | None = None
 
 
 @dataclass(frozen=True)
@@ -38,6 +47,8 @@ class LogInfo:
         fslam_version: fslam that wrote it.
         source: Source description.
         stages: (stage, mode) in order.
+        simulated: The simulated back ends of each stage that recorded them (logs before fslam kept
+            them have none).
         chain: The overlay chain, newest first: (path, created_by, overlay, from_stage).
         channels: Per-channel summary.
         message_count: Messages over all channels.
@@ -62,6 +73,7 @@ class LogInfo:
     fslam_version: str
     source: dict[str, Any]
     stages: list[tuple[str, str]]
+    simulated: dict[str, list[str]]
     chain: list[tuple[str, str, bool, str]]
     channels: list[ChannelSummary]
     message_count: int
@@ -85,6 +97,12 @@ def log_info(log: Log) -> LogInfo:
     start = min((r[0] for r in ranges), default=None)
     end = max((r[1] for r in ranges), default=None)
     frames = next((c.count for c in chans if c.topic == "/source/frame"), 0)
+    times = {
+        (str(lf.path), lf.channels_by_id[cid].topic): r
+        for lf in log.files
+        for cid, r in lf.channel_time_ranges().items()
+        if cid in lf.channels_by_id
+    }
     chain = []
     for lf in log.files:
         ri = lf.run_info
@@ -101,6 +119,7 @@ def log_info(log: Log) -> LogInfo:
         fslam_version=top.run_info.fslam_version,
         source=dict(top.run_info.source),
         stages=[(s.name, s.mode.value) for s in top.run_info.stages],
+        simulated={s.name: list(s.simulated) for s in top.run_info.stages if s.simulated},
         chain=chain,
         channels=[
             ChannelSummary(
@@ -111,6 +130,7 @@ def log_info(log: Log) -> LogInfo:
                 c.metadata.get("fslam.stage", ""),
                 c.role,
                 str(c.path),
+                *_timing(c.count, times.get((str(c.path), c.topic))),
             )
             for c in chans
         ],
@@ -130,6 +150,17 @@ def log_info(log: Log) -> LogInfo:
             for r in top.damage_records
         ],
     )
+
+
+def _timing(
+    count: int, span: tuple[int, int] | None
+) -> tuple[int | None, int | None, float | None, float | None]:
+    """(first_ns, last_ns, duration_s, rate_hz) of a channel."""
+    if span is None:
+        return None, None, None, None
+    duration = (span[1] - span[0]) / 1e9
+    rate = (count - 1) / duration if count >= 2 and duration > 0 else None
+    return span[0], span[1], duration, rate
 
 
 def _finish_frame(end: dict[str, str]) -> int | None:

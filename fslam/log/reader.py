@@ -196,6 +196,7 @@ class LogFile:
         self.scan_damaged: list[DamagedChunk] = []
         self._scan_damaged_ids: list[tuple[DamagedChunk, set[int]]] = []
         self._ticks: list[tuple[int, int]] | None = None
+        self._ranges: dict[int, tuple[int, int]] | None = None
         #: The file whose ``/source/frame`` ticks date this file's chunks (an overlay's parent).
         self.clock: LogFile = self
         if complete:
@@ -390,6 +391,65 @@ class LogFile:
                 )
             )
         return out
+
+    def channel_time_ranges(self) -> dict[int, tuple[int, int]]:
+        """First and last log time (ns) of every channel id with messages, without reading message data.
+
+        A complete file answers from its chunk indexes and, per channel, the message indexes of only
+        the chunks that can hold its first or last message; a truncated file from the messages its
+        scan recovered. A message index that cannot be read falls back to its chunk's time range.
+        """
+        if self._ranges is not None:
+            return dict(self._ranges)
+        ranges: dict[int, tuple[int, int]] = {}
+        if self._messages is not None:
+            for log_time, _, cid, _, _ in self._messages:
+                lo, hi = ranges.get(cid, (log_time, log_time))
+                ranges[cid] = (min(lo, log_time), max(hi, log_time))
+            self._ranges = ranges
+            return dict(ranges)
+        by_channel: dict[int, list[ChunkIndex]] = {}
+        for ci in self.chunk_indexes:
+            for cid in ci.message_index_offsets:
+                by_channel.setdefault(cid, []).append(ci)
+        with open(self.path, "rb") as f:
+            for cid, cis in by_channel.items():
+                first: int | None = None
+                for ci in sorted(cis, key=lambda c: c.message_start_time):
+                    if first is not None and ci.message_start_time >= first:
+                        break
+                    times = self._index_times(f, ci, cid)
+                    if times:
+                        first = min(times) if first is None else min(first, *times)
+                last: int | None = None
+                for ci in sorted(cis, key=lambda c: c.message_end_time, reverse=True):
+                    if last is not None and ci.message_end_time <= last:
+                        break
+                    times = self._index_times(f, ci, cid)
+                    if times:
+                        last = max(times) if last is None else max(last, *times)
+                if first is not None and last is not None:
+                    ranges[cid] = (first, last)
+        self._ranges = ranges
+        return dict(ranges)
+
+    def _index_times(self, f: Any, ci: ChunkIndex, cid: int) -> list[int]:
+        """Log times in the message index of channel ``cid`` in chunk ``ci`` (the chunk's range if unreadable)."""
+        fallback = [ci.message_start_time, ci.message_end_time]
+        at = ci.message_index_offsets[cid]
+        if not 8 <= at <= self.size - 9:
+            return fallback
+        f.seek(at)
+        opcode, length = struct.unpack("<BQ", f.read(9))
+        if opcode != Opcode.MESSAGE_INDEX or at + 9 + length > self.size:
+            return fallback
+        try:
+            index = MessageIndex.read(ReadDataStream(io.BytesIO(f.read(length))))
+        except Exception:  # a damaged message index: the chunk's range still bounds the channel
+            return fallback
+        if index.channel_id != cid:
+            return fallback
+        return [t for t, _ in index.records]
 
     def iter_raw(
         self, topics: Iterable[str] | None = None, *, on_damaged: OnDamaged | None = None

@@ -32,10 +32,18 @@ class StageMode(enum.StrEnum):
 
 @dataclass(frozen=True)
 class StageRun:
-    """One stage of the run and how its outputs were obtained."""
+    """One stage of the run and how its outputs were obtained.
+
+    Attributes:
+        name: Stage name.
+        mode: How its outputs came into the log.
+        simulated: The stage's back ends that were simulated when it was recorded (``tagger``, ``LLM``
+            ...); empty for stages without simulated back ends and for logs written before fslam kept it.
+    """
 
     name: str
     mode: StageMode
+    simulated: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -102,7 +110,16 @@ class RunInfo:
             "seed": str(self.seed),
             "seeds": dump(dict(self.seeds)),
             "source": dump(self.source),
-            "stages": dump([{"name": s.name, "mode": s.mode.value} for s in self.stages]),
+            "stages": dump(
+                [
+                    {
+                        "name": s.name,
+                        "mode": s.mode.value,
+                        **({"simulated": list(s.simulated)} if s.simulated else {}),
+                    }
+                    for s in self.stages
+                ]
+            ),
             "schema_versions": dump(dict(self.schema_versions)),
             "replay_of": dump(
                 None
@@ -142,7 +159,8 @@ class RunInfo:
                 seeds={k: int(v) for k, v in json.loads(data.get("seeds", "{}")).items()},
                 source=json.loads(data.get("source", "{}")),
                 stages=tuple(
-                    StageRun(s["name"], StageMode(s["mode"])) for s in json.loads(data.get("stages", "[]"))
+                    StageRun(s["name"], StageMode(s["mode"]), tuple(s.get("simulated", ())))
+                    for s in json.loads(data.get("stages", "[]"))
                 ),
                 schema_versions={k: int(v) for k, v in json.loads(data.get("schema_versions", "{}")).items()},
                 replay_of=None

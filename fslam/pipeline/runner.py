@@ -271,7 +271,8 @@ def record(
     mode = CassetteMode.RECORD if mode is CassetteMode.AUTO else mode
     source = source_spec.factory(cfg.source, SourceEnv(seed=derive_seed(cfg.run.seed, "source")))
     stages = tuple(
-        [StageRun("source", StageMode.LIVE)] + [StageRun(s.name, StageMode.LIVE) for s in pipeline.stages]
+        [StageRun("source", StageMode.LIVE)]
+        + [StageRun(s.name, StageMode.LIVE, s.simulated(getattr(cfg, s.name))) for s in pipeline.stages]
     )
     info = RunInfo(
         fslam_version=__version__,
@@ -291,6 +292,7 @@ def record(
     cassette = Cassette(mode, secrets=_secrets_of(cfg))
     try:
         # Stages are built before the log is created: a back end that cannot start leaves no file.
+        _check_depth(pipeline, cfg, source_name, info.source)
         engine = _Engine(pipeline, cfg, pipeline.stages, cassette, None, live=True)
     except BaseException:
         close = getattr(source, "close", None)
@@ -355,6 +357,25 @@ def record(
     writer.close({"frames": str(n), "status": status, **end})
     wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(Path(out), n, status, stages, wall)
+
+
+def _check_depth(pipeline: PipelineSpec, cfg: Any, source_name: str, described: Mapping[str, Any]) -> None:
+    """Refuse an RGB-only source for the RGB-D tracker before a log is created, naming what works."""
+    if described.get("has_depth") is not False or "track" not in pipeline.stage_names():
+        return
+    if str(cfg.track.backbone) != "rgbd":
+        return
+    path = described.get("path")
+    what = f"{source_name}:{path}" if path else source_name
+    if described.get("frames_with_gt"):
+        hint = "record it with --set track.backbone=ground_truth (the source has ground-truth poses)"
+    else:
+        hint = (
+            "the source has no ground-truth poses either, and an RGB-only backbone is not implemented in "
+            "this build; record a source with depth (tum:<folder>, fungraph3d:<folder>, scenefun3d:<folder>, "
+            "images:<folder> with source.reader.depth_dir) or a synthetic preset"
+        )
+    raise PipelineError(f"source {what} has no depth, but track.backbone = rgbd needs it; {hint}")
 
 
 def _total(source: Any, max_frames: int) -> int | None:
@@ -434,10 +455,11 @@ def replay(
     out_path = Path(out)
     digest = file_sha256(parent_file)
     rel = os.path.relpath(parent_file.resolve(), out_path.resolve().parent)
+    recorded = {s.name: s.simulated for s in info.stages}
     stages = tuple(
         [StageRun("source", StageMode.FROM_LOG)]
-        + [StageRun(s.name, StageMode.FROM_LOG) for s in kept]
-        + [StageRun(s.name, StageMode.REPLAYED) for s in rerun]
+        + [StageRun(s.name, StageMode.FROM_LOG, recorded.get(s.name, ())) for s in kept]
+        + [StageRun(s.name, StageMode.REPLAYED, s.simulated(getattr(cfg, s.name))) for s in rerun]
     )
     owned = tuple(t for s in rerun for t in stage_topics(s))
     run_info = RunInfo(

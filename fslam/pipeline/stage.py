@@ -109,6 +109,10 @@ class StageEnv:
     live: bool  # the stage runs while recording (live backends allowed) rather than in a replay
 
 
+def _none_simulated(cfg: Any) -> tuple[str, ...]:
+    return ()
+
+
 @dataclass(frozen=True)
 class StageSpec:
     """A stage as the runner knows it.
@@ -121,6 +125,8 @@ class StageSpec:
         feedback: Topics of later stages it consumes at the frame they apply.
         factory: Builds the stage from its config.
         doc: One line on what the stage does.
+        simulated: The back ends a config of the stage simulates (``("tagger", "LLM")``), recorded in
+            the log's run info so that ``fslam info`` can say so.
     """
 
     name: str
@@ -130,6 +136,7 @@ class StageSpec:
     inputs: tuple[str, ...] = ()
     feedback: tuple[str, ...] = ()
     doc: str = ""
+    simulated: Callable[[Any], tuple[str, ...]] = _none_simulated
 
 
 class Source(Protocol):

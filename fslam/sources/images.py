@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import enum
-import importlib.util
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -226,8 +225,8 @@ def require_depth(reader: SourceReader, backbone_name: str) -> None:
 
     Raises:
         SourceError: The source has no depth. The message names the source and the backbones that can
-            use it: ``ground_truth`` when it has ground-truth poses, ``mast3r`` when MASt3R-SLAM
-            (``mast3r_slam``) is installed.
+            use it: ``ground_truth`` when it has ground-truth poses (an RGB-only backbone is not
+            implemented in this build).
     """
     if reader.has_depth:
         return
@@ -238,15 +237,13 @@ def require_depth(reader: SourceReader, backbone_name: str) -> None:
     options = []
     if reader.groundtruth() is not None:
         options.append("track.backbone = ground_truth (this source has ground-truth poses)")
-    if importlib.util.find_spec("mast3r_slam") is not None:
-        options.append("track.backbone = mast3r (MASt3R-SLAM is installed)")
     if options:
         hint = "use " + " or ".join(options)
     else:
         hint = (
-            "no installed backbone can track it: it has no ground-truth poses, and MASt3R-SLAM (the "
-            "`mast3r_slam` package, GPU) is not installed; give a source with depth (TUM, FunGraph3D rgb/ + "
-            "depth/, SceneFun3D with depth, or an image folder with depth_dir)"
+            "no backbone of this build can track it: it has no ground-truth poses, and an RGB-only backbone "
+            "(mast3r) is not implemented; give a source with depth (TUM, FunGraph3D rgb/ + depth/, SceneFun3D "
+            "with depth, or an image folder with depth_dir)"
         )
     raise SourceError(f"source {what} is RGB-only, but the {backbone_name} backbone needs depth; {hint}")
 

@@ -180,16 +180,17 @@ def test_repetitive_world_drifts_and_loop_closure_lowers_ate(tmp_path: Path) -> 
 @pytest.mark.parametrize(
     ("setting", "needle"),
     [
-        ('track.backbone="mast3r"', "mast3r_slam"),
-        ('perceive.tagger="ram++"', "recognize-anything"),
-        ('perceive.segmenter="sam3"', "sam3"),
+        ('track.backbone="mast3r"', "track.backbone = mast3r: not implemented in this build"),
+        ('perceive.tagger="ram++"', "perceive.tagger = ram++: not implemented in this build"),
+        ('perceive.segmenter="sam3"', "perceive.segmenter = sam3: not implemented in this build"),
     ],
 )
-def test_unavailable_model_backends_say_what_to_install(
+def test_unimplemented_model_backends_say_so(
     tmp_path: Path, cli: Callable[..., CliResult], setting: str, needle: str
 ) -> None:
-    """Back ends that need weights fail at once with one line naming what to install; no log is left."""
+    """Back ends without an adapter fail at once with one line saying so; no log is left."""
     out = tmp_path / "x.mcap"
     r = cli("record", "synthetic-tiny", "-o", out, "--set", setting)
     assert r.exit_code == 1 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "would not help" in r.stderr
     assert not out.exists()

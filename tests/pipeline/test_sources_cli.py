@@ -33,14 +33,15 @@ def test_fungraph3d_folder_records_with_depth_and_ground_truth(
 
 
 def test_rgb_only_video_is_refused_by_the_rgbd_tracker(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
-    """A video has no depth: the RGB-D tracker says so and points to the backbones that can use it."""
+    """A video has no depth: refused before a log is created, naming the sources that would work."""
     path = tmp_path / "clip.avi"
     write_video(path, 5)
     out = tmp_path / "v.mcap"
     r = cli("record", f"video:{path}", "-o", out)
     assert r.exit_code == 1
-    assert "no depth" in r.stderr and "ground_truth" in r.stderr and "mast3r" in r.stderr
+    assert "no depth" in r.stderr and "track.backbone = rgbd" in r.stderr and "tum:<folder>" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
 
 
 def test_missing_dataset_path_is_named(tmp_path: Path, cli: Callable[..., CliResult]) -> None:

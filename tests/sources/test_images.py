@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
@@ -116,21 +115,13 @@ def test_tum_groundtruth_by_nearest_stamp(tmp_path: Path) -> None:
         open_image_folder(root, ImageFolderConfig(groundtruth=str(gt)))
 
 
-def test_require_depth_without_any_backbone(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """No poses and no MASt3R-SLAM: the message says so; with MASt3R-SLAM installed it is offered."""
+def test_require_depth_without_any_backbone(tmp_path: Path) -> None:
+    """No poses: the message says that no backbone of this build tracks an RGB-only source."""
     s = open_image_folder(make_folder(tmp_path / "imgs", ("0",)))
-    real = importlib.util.find_spec
-    monkeypatch.setattr(
-        importlib.util, "find_spec", lambda n, *a: None if n == "mast3r_slam" else real(n, *a)
-    )
     with pytest.raises(
-        SourceError, match=r"is RGB-only, but the rgbd backbone needs depth; no installed backbone"
+        SourceError,
+        match=r"is RGB-only, but the rgbd backbone needs depth; no backbone of this build can track it",
     ):
-        require_depth(s, "rgbd")
-    monkeypatch.setattr(
-        importlib.util, "find_spec", lambda n, *a: object() if n == "mast3r_slam" else real(n, *a)
-    )
-    with pytest.raises(SourceError, match=r"use track.backbone = mast3r \(MASt3R-SLAM is installed\)"):
         require_depth(s, "rgbd")
 
 

@@ -73,13 +73,13 @@ class PerceiveConfig:
     """The 2D functional front end."""
 
     tagger: TaggerBackend = setting(
-        TaggerBackend.SIMULATED, "Tagger: simulated, or ram++ (needs its weights)."
+        TaggerBackend.SIMULATED, "Tagger: simulated; ram++ is not implemented in this build."
     )
     llm_backend: LlmBackend = setting(
         LlmBackend.SIMULATED, "LLM: simulated (knowledge table, in-process) or http (perceive.llm.base_url)."
     )
     segmenter: SegmenterBackend = setting(
-        SegmenterBackend.SIMULATED, "Segmenter: simulated, or sam3 (needs its weights and a GPU)."
+        SegmenterBackend.SIMULATED, "Segmenter: simulated; sam3 is not implemented in this build."
     )
     keyframes_only: bool = setting(
         False, "Perceive keyframes only, from the first frame; the paper perceives every frame."
@@ -105,11 +105,21 @@ def _sha(a: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
 
 
-def _unavailable(what: str, install: str) -> PipelineError:
+def _not_implemented(key: str, value: str) -> PipelineError:
     return PipelineError(
-        f"perceive: the {what} back end needs {install}, which is not installed here; use the simulated "
-        "back end, or replay a log that recorded it (replays need no models)"
+        f"{key} = {value}: not implemented in this build (no adapter exists; installing the model would not "
+        f"help); use {key} = simulated, or replay a log that recorded it (replays need no models)"
     )
+
+
+def _simulated_backends(cfg: PerceiveConfig) -> tuple[str, ...]:
+    """The back ends of ``cfg`` that are simulated, for the log's run info."""
+    picks = (
+        ("tagger", cfg.tagger is TaggerBackend.SIMULATED),
+        ("LLM", cfg.llm_backend is LlmBackend.SIMULATED),
+        ("segmenter", cfg.segmenter is SegmenterBackend.SIMULATED),
+    )
+    return tuple(name for name, simulated in picks if simulated)
 
 
 class PerceiveStage:
@@ -119,11 +129,9 @@ class PerceiveStage:
         self.cfg = cfg
         self.seed = env.seed
         if cfg.tagger is TaggerBackend.RAM_PLUS:
-            raise _unavailable(
-                "RAM++ tagger", "the recognize-anything package and ram_plus_swin_large_14m.pth"
-            )
+            raise _not_implemented("perceive.tagger", cfg.tagger.value)
         if cfg.segmenter is SegmenterBackend.SAM3:
-            raise _unavailable("SAM3 segmenter", "the sam3 package, its checkpoint and a GPU")
+            raise _not_implemented("perceive.segmenter", cfg.segmenter.value)
         if cfg.llm_backend is LlmBackend.SIMULATED:
             # the suffix keeps cassette entries of different simulated error settings apart (empty at 0)
             model = cfg.sim_llm_model + cfg.sim_llm.model_suffix()
@@ -286,4 +294,5 @@ PERCEIVE = StageSpec(
     factory=PerceiveStage,
     inputs=("/sensor", "/gt/masks", "/gt/scene", "/track/result"),
     doc="Open-vocabulary tags → LLM O-C-U reasoning (scene lock, atlas, incremental) → text-prompted segmentation.",
+    simulated=_simulated_backends,
 )

@@ -53,7 +53,8 @@ class TrackConfig:
     """The geometric backbone."""
 
     backbone: Backbone = setting(
-        Backbone.RGBD, "rgbd (CPU tracker), ground_truth (exact or drifting), or mast3r."
+        Backbone.RGBD,
+        "rgbd (CPU tracker) or ground_truth (exact or drifting); mast3r is not implemented in this build.",
     )
     rgbd: RgbdTrackerConfig = field(default_factory=RgbdTrackerConfig)
     ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
@@ -65,17 +66,10 @@ class TrackConfig:
 
 
 def _require_mast3r(cfg: Mast3rConfig) -> None:
-    try:
-        import mast3r_slam  # noqa: F401
-    except ImportError:
-        raise PipelineError(
-            "track.backbone = mast3r needs MASt3R-SLAM: install the `mast3r_slam` package (github.com/"
-            "rmurai0610/MASt3R-SLAM, with PyTorch for your GPU) and set track.mast3r.checkpoint_dir to its "
-            "checkpoints; on a CPU machine use track.backbone = rgbd (RGB-D sources) or ground_truth"
-        ) from None
     raise PipelineError(
-        "track.backbone = mast3r: the MASt3R-SLAM adapter needs a GPU machine with the package installed; "
-        "it is not available in this build"
+        "track.backbone = mast3r: not implemented in this build (no MASt3R-SLAM adapter exists; installing "
+        "the package would not help); use track.backbone = rgbd (sources with depth) or ground_truth "
+        "(sources with poses)"
     )
 
 
@@ -128,7 +122,7 @@ class TrackStage:
         if depth is None:
             raise PipelineError(
                 f"track (rgbd), frame {ctx.frame}: the source has no depth, and the RGB-D tracker needs it; "
-                "use track.backbone = ground_truth (sources with poses) or mast3r (RGB-only, GPU)"
+                "use track.backbone = ground_truth (sources with poses); an RGB-only backbone is not implemented in this build"
             )
         if self._tracker is None:
             self._tracker = RgbdTracker(frame.camera, self.cfg.rgbd)
