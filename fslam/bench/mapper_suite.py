@@ -594,14 +594,10 @@ def _lift_micro(path: Path, cfg: SpeedConfig, logged: Mapping[int, int]) -> dict
     from fslam.lift.bench import time_lift_log
     from fslam.lift.config import LiftConfig
     from fslam.log import open_log
-    from fslam.msgs import PointMapSource
 
     rec = open_log(path)
     lift_cfg = config_from_dict(LiftConfig, rec.run_info.config.get("lift", {}), source=f"{path} [lift]")
-    pm = next(iter(rec.read_topic("/track/pointmap")), None)
-    if pm is not None and pm.source is PointMapSource.DEPTH:
-        # as the lift stage does: depth pointmaps have their own confidence threshold
-        lift_cfg = dataclasses.replace(lift_cfg, point_conf_thr=lift_cfg.depth_point_conf_thr)
+    # time_lift_log applies the per-pointmap settings (LiftConfig.for_pointmap) as the stage does
     lt = time_lift_log(path, lift_cfg, repeats=cfg.lift_repeats)
     same = all(logged.get(int(f)) == int(n) for f, n in zip(lt.frames, lt.n_observations, strict=True))
     return {

@@ -159,23 +159,23 @@ def run_suite(
             ``--part speed`` always rewrites one) and ``force`` is not set, or the suite cannot run.
     """
     target = SUITES.get(name)
-    fn_takes_part = False
+    fn: Callable[..., Any] | None = None
+    params: Mapping[str, Any] = {}
     if target is not None:
         module, _, func = target.partition(":")
-        fn_takes_part = "part" in inspect.signature(getattr(importlib.import_module(module), func)).parameters
-    if part != "all" and not fn_takes_part:
+        fn = getattr(importlib.import_module(module), func)
+        params = inspect.signature(fn).parameters
+    if part != "all" and "part" not in params:
         raise BenchError(f"bench {Path(name).stem}: --part {part} is for the mapper suite only")
     _check_overwrite(suite_dir(name, out_dir), force=force, part=part)
-    if target is None:
+    if fn is None:
         from fslam.bench.harness import find_suite, run_toml_suite
 
         path = find_suite(name)
         return Path(run_toml_suite(path, out_dir / Path(name).stem, quick=quick, say=say, progress=progress))
-    module, _, func = target.partition(":")
-    fn = getattr(importlib.import_module(module), func)
     kwargs: dict[str, Any] = {"quick": quick, "say": say}
-    if progress is not None and "progress" in inspect.signature(fn).parameters:
+    if progress is not None and "progress" in params:
         kwargs["progress"] = progress
-    if fn_takes_part:
+    if "part" in params:
         kwargs["part"] = part
     return Path(fn(out_dir / name, **kwargs))
