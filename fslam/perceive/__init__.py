@@ -1,8 +1,9 @@
 """The perceive stage's LLM front end: OpenAI-compatible client, prompts, sanitiser, reasoning, knowledge.
 
 * :class:`LlmClient` talks to any OpenAI-compatible chat-completions endpoint (DeepSeek, OpenAI, a local
-  server) with retries; :func:`cassette_caller` / :func:`context_caller` route it through the run's
-  cassette so that every call is recorded and replays without a network.
+  server) with retries; :func:`context_caller` routes it through a :class:`~fslam.external.CallServer`
+  (the stage's context, over the run's cassette) so that every call is recorded and replays without a
+  network.
 * :class:`LlmReasoner` is the per-frame state machine: scene classification with a scene lock, one atlas
   per scene, incremental O-C-U reasoning for tags the atlas does not cover, merged into a
   :class:`FrameResult`.
@@ -54,7 +55,6 @@ from fslam.perceive.llm_client import (
     LlmClient,
     LlmReply,
     Transport,
-    cassette_caller,
     context_caller,
     decode_envelope,
     live_caller,
@@ -154,7 +154,6 @@ __all__ = [
     "atlas_json",
     "build_request",
     "canonical_label",
-    "cassette_caller",
     "classify_tags",
     "context_caller",
     "decode_envelope",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 
 from fslam.errors import FslamError
-from fslam.pipeline.errors import ExternalCallError
+from fslam.external import ExternalCallError
 
 __all__ = ["LlmAuthError", "LlmCallError", "MalformedReplyError", "PerceiveError", "parse_call_error"]
 

@@ -15,7 +15,7 @@ Call flow of :meth:`LlmClient.complete` for one cassette request (see :func:`~fs
    ``max_tokens_cap``), up to ``parse_attempts`` replies (``scene_parse_attempts`` for scene
    classification).
 4. A final failure raises :class:`~fslam.perceive.errors.LlmCallError` (an
-   :class:`~fslam.pipeline.ExternalCallError`), so the cassette records and replays it.
+   :class:`~fslam.external.ExternalCallError`), so the cassette records and replays it.
 
 The API key is only ever placed in the ``Authorization`` header; it is not part of the request the
 cassette hashes and stores, it is scrubbed from every error message, and the callers register it as a
@@ -36,20 +36,23 @@ import urllib.error
 import urllib.request
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 from urllib.parse import urlsplit
 
 from fslam.errors import ConfigError
+from fslam.external import (
+    REDACTED,
+    CallServer,
+    CassetteResponse,
+    ExternalCallError,
+    canonical_json,
+    request_key,
+)
 from fslam.msgs import LlmCallKind
 from fslam.perceive.config import CONFIG_PREFIX, LlmConfig
 from fslam.perceive.errors import LlmAuthError, LlmCallError, MalformedReplyError
 from fslam.perceive.prompts import request_body, request_kind
 from fslam.perceive.sanitize import parse_reply_json
-from fslam.pipeline.cassette import Cassette, CassetteResponse, canonical_json, request_key
-from fslam.pipeline.errors import ExternalCallError
-
-if TYPE_CHECKING:
-    from fslam.pipeline.stage import StageContext
 
 __all__ = [
     "ENVELOPE_MEDIA_TYPE",
@@ -60,7 +63,6 @@ __all__ = [
     "LlmClient",
     "LlmReply",
     "Transport",
-    "cassette_caller",
     "context_caller",
     "decode_envelope",
     "live_caller",
@@ -72,8 +74,6 @@ __all__ = [
 LLM_SERVICE = "llm"
 #: Media type of what the cassette stores for a successful call (:meth:`LlmReply.envelope`).
 ENVELOPE_MEDIA_TYPE = "application/vnd.fslam.llm-reply+json"
-
-REDACTED = "<redacted>"
 
 
 @dataclass(frozen=True)
@@ -411,22 +411,12 @@ class LlmCaller:
         return self._fn(kind, request)
 
 
-def cassette_caller(
-    cassette: Cassette, client: LlmClient | None, *, stage: str = "perceive", frame: int = 0
-) -> LlmCaller:
-    """Calls through a :class:`~fslam.pipeline.Cassette` for one frame (the key is registered as a secret)."""
-    secret = client.secret() if client is not None else ""
-    cassette.add_secret(secret)
+def context_caller(ctx: CallServer, client: LlmClient | None) -> LlmCaller:
+    """Calls through a :class:`~fslam.external.CallServer`, in a stage its :class:`~fslam.pipeline.StageContext`.
 
-    def call(kind: LlmCallKind, request: Mapping[str, Any]) -> CassetteResponse:
-        live = None if client is None else (lambda: client.live(request))
-        return cassette.call(stage=stage, frame=frame, service=LLM_SERVICE, request=request, live=live)
-
-    return LlmCaller(call, (secret,))
-
-
-def context_caller(ctx: StageContext, client: LlmClient | None) -> LlmCaller:
-    """Calls through a stage context's cassette (``ctx.call``); the key is registered with ``ctx.add_secret``."""
+    The context serves each call from the run's cassette; the client's key is registered with
+    ``ctx.add_secret``.
+    """
     secret = client.secret() if client is not None else ""
     ctx.add_secret(secret)
 

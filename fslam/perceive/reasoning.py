@@ -32,6 +32,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from fslam.external import REDACTED, CassetteResponse, canonical_json, request_key
 from fslam.msgs import LlmCallKind, LlmExchange, Role
 from fslam.perceive.config import UNKNOWN_SCENE, LlmConfig
 from fslam.perceive.errors import MalformedReplyError, PerceiveError, parse_call_error
@@ -49,7 +50,6 @@ from fslam.perceive.schema import (
     SceneVote,
     UnitEntry,
 )
-from fslam.pipeline.cassette import REDACTED, CassetteResponse, canonical_json, request_key
 
 __all__ = [
     "FrameResult",

@@ -4,8 +4,7 @@ This is the reference's discrete, label-gated relation structure (mapper.md §2,
 on any detections, real or simulated:
 
 * :class:`PromptSet`: the prompt labels with their roles and the allowed-parent maps (the paper's δ),
-  built from the LLM's ``present`` structure (:meth:`PromptSet.from_present`) or from a synthetic scene's
-  ground truth (:meth:`PromptSet.from_scene`);
+  built from the LLM's ``present`` structure (:meth:`PromptSet.from_present`);
 * per-edge signals (:func:`box_contain`, :func:`mask_contain`) and the per-child decision
   (:func:`decide_one`), the capacity rule (:func:`apply_capacity`) and step C (:func:`apply_step_c`),
   all gathered by :func:`extract_relations`;
@@ -27,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import cv2
 import numpy as np
@@ -36,9 +35,6 @@ from fslam.config import check_range, setting
 from fslam.errors import ConfigError
 from fslam.msgs.base import Role
 from fslam.msgs.perceive import EdgeType, RelationHint, RelationStatus, RemoteHint
-
-if TYPE_CHECKING:
-    from fslam.sources.synthetic.scene import Scene
 
 __all__ = [
     "ROLE_RANK",
@@ -389,69 +385,6 @@ class PromptSet:
             hint_only=frozenset(hint),
             suppressed=frozenset(supp),
             scene_type=scene_type,
-        )
-
-    @staticmethod
-    def from_scene(
-        scene: Scene,
-        *,
-        hint_only: Iterable[str] = (),
-        suppressed: Iterable[str] = (),
-    ) -> PromptSet:
-        """The prompt structure an oracle LLM would give for a synthetic scene (its functional objects).
-
-        Objects with local relations become object entries (merged per label, as the reference merges
-        per object name) with their carriers and units; remote-relation controllers without a local
-        parent (light switches, outlets, remotes: interaction units in the ground truth) become
-        standalone-unit entries (role U), as the knowledge table lists them; remote relations become
-        candidates. Non-functional objects (countertop, chair, clutter) are not prompted.
-        """
-        from fslam.sources.synthetic.vocab import RelationKind
-
-        by_id = {n.node_id: n for n in scene.nodes}
-        entries: dict[str, dict[str, Any]] = {}
-
-        def entry(label: str, role: Role = Role.O) -> dict[str, Any]:
-            return entries.setdefault(
-                label,
-                {
-                    "object": label,
-                    "roles": [role.value],
-                    "functional_carriers": [],
-                    "direct_interactive_units": [],
-                },
-            )
-
-        remote: list[dict[str, str]] = []
-        for rel in scene.relations:
-            el, obj = by_id[rel.element_id], by_id[rel.object_id]
-            if rel.kind is RelationKind.REMOTE:
-                entry(el.label, Role.U if el.role is Role.U else Role.O)
-                entry(obj.label)
-                remote.append({"from_object": el.label, "to_object": obj.label, "relation": rel.description})
-                continue
-            e = entry(obj.label)
-            if rel.carrier_id is None:
-                units = e["direct_interactive_units"]
-                if all(u["unit"] != el.label for u in units):
-                    units.append({"unit": el.label, "ou_relation": rel.description})
-                continue
-            car = by_id[rel.carrier_id]
-            carriers = e["functional_carriers"]
-            c = next((c for c in carriers if c["carrier"] == car.label), None)
-            if c is None:
-                c = {"carrier": car.label, "oc_relation": "", "interactive_units": []}
-                carriers.append(c)
-            if all(u["unit"] != el.label for u in c["interactive_units"]):
-                c["interactive_units"].append(
-                    {"unit": el.label, "cu_relation": rel.description, "ou_relation": rel.description}
-                )
-        return PromptSet.from_present(
-            list(entries.values()),
-            remote,
-            hint_only=hint_only,
-            suppressed=suppressed,
-            scene_type=scene.scene_type.value,
         )
 
 

@@ -16,20 +16,27 @@ scrubbed from everything stored.
 from __future__ import annotations
 
 import enum
-import hashlib
-import json
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from fslam.config import setting
+from fslam.external import REDACTED, CassetteResponse, canonical_json, request_key
 from fslam.msgs import CassetteEntry
 from fslam.pipeline.errors import CassetteMissError, ExternalCallError, PipelineError
 
-__all__ = ["Cassette", "CassetteConfig", "CassetteMode", "CassetteResponse", "canonical_json", "request_key"]
-
-REDACTED = "<redacted>"
+# CassetteResponse, canonical_json, request_key and REDACTED live in fslam.external (the call interface
+# that algorithm packages use) and are re-exported here.
+__all__ = [
+    "REDACTED",
+    "Cassette",
+    "CassetteConfig",
+    "CassetteMode",
+    "CassetteResponse",
+    "canonical_json",
+    "request_key",
+]
 
 
 class CassetteMode(enum.StrEnum):
@@ -48,34 +55,6 @@ class CassetteConfig:
     mode: CassetteMode = setting(
         CassetteMode.AUTO, "auto (record when recording, replay when replaying), replay, record or fill."
     )
-
-
-@dataclass(frozen=True)
-class CassetteResponse:
-    """What an external call returned (or how it failed)."""
-
-    response: bytes
-    media_type: str
-    error: str = ""
-
-    @property
-    def ok(self) -> bool:
-        """The call succeeded."""
-        return not self.error
-
-    def text(self) -> str:
-        """The response as UTF-8 text."""
-        return self.response.decode("utf-8")
-
-
-def canonical_json(obj: Any) -> str:
-    """Deterministic JSON: sorted keys, no whitespace, UTF-8 kept."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
-
-
-def request_key(service: str, request_json: str) -> str:
-    """The cassette key of a request."""
-    return hashlib.sha256(f"{service}\n{request_json}".encode()).hexdigest()
 
 
 class Cassette:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from fslam.errors import FslamError
+from fslam.external import ExternalCallError
 
+# ExternalCallError is defined with the call interface (fslam.external) and re-exported here.
 __all__ = ["CassetteMissError", "ExternalCallError", "PipelineError", "StageError"]
 
 
@@ -17,7 +19,3 @@ class StageError(PipelineError):
 
 class CassetteMissError(PipelineError):
     """Replay needed an external call that the log does not hold (names stage, frame and key)."""
-
-
-class ExternalCallError(FslamError):
-    """A live external call failed; the failure is recorded in the cassette and replayed."""

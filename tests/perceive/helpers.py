@@ -1,25 +1,36 @@
-"""Shared helpers: a sleep recorder, configs for the local server, in-process clients, tag sequences."""
+"""Shared helpers: a sleep recorder, configs for the local server, in-process clients, tag sequences.
+
+Also the test-only routes and oracles that used to live in the library: :func:`cassette_caller` (the
+reasoner over a bare :class:`~fslam.pipeline.Cassette`) and :func:`prompts_from_scene` (the prompt
+structure an oracle LLM would give for a synthetic scene).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
+from fslam.msgs import Role
 from fslam.perceive import (
+    LlmCaller,
     LlmClient,
     LlmConfig,
     LlmReasoner,
     SceneConfig,
     SimulatedLlm,
     SimulatedLlmServer,
+    context_caller,
     live_caller,
 )
 from fslam.perceive.relations2d import PromptSet
 from fslam.perceive.sim_segmenter import SimSegmenter
 from fslam.perceive.sim_tagger import SimTagger
+from fslam.pipeline import Cassette, StageContext
+from fslam.sources.synthetic.scene import Scene
+from fslam.sources.synthetic.vocab import RelationKind
 
 #: The API key used in the tests (a made-up value that must never be recorded).
 KEY = "sk-fslam-test-7f3a9c1e5b2d4f60aa"
@@ -110,3 +121,80 @@ def perceive_frames(
         )
         out.append((frame, inst, fr, sim))
     return out
+
+
+def cassette_caller(
+    cassette: Cassette, client: LlmClient | None, *, stage: str = "perceive", frame: int = 0
+) -> LlmCaller:
+    """Calls through a bare cassette for one frame, as the stage does: a :class:`StageContext` over it."""
+    ctx = StageContext(
+        frame=frame,
+        stamp_ns=0,
+        inputs={},
+        feedback={},
+        rng=np.random.default_rng(0),
+        stage=stage,
+        _cassette=cassette,
+    )
+    return context_caller(ctx, client)
+
+
+def prompts_from_scene(
+    scene: Scene,
+    *,
+    hint_only: Iterable[str] = (),
+    suppressed: Iterable[str] = (),
+) -> PromptSet:
+    """The prompt structure an oracle LLM would give for a synthetic scene (its functional objects).
+
+    Objects with local relations become object entries (merged per label, as the reference merges
+    per object name) with their carriers and units; remote-relation controllers without a local
+    parent (light switches, outlets, remotes: interaction units in the ground truth) become
+    standalone-unit entries (role U), as the knowledge table lists them; remote relations become
+    candidates. Non-functional objects (countertop, chair, clutter) are not prompted.
+    """
+    by_id = {n.node_id: n for n in scene.nodes}
+    entries: dict[str, dict[str, Any]] = {}
+
+    def entry(label: str, role: Role = Role.O) -> dict[str, Any]:
+        return entries.setdefault(
+            label,
+            {
+                "object": label,
+                "roles": [role.value],
+                "functional_carriers": [],
+                "direct_interactive_units": [],
+            },
+        )
+
+    remote: list[dict[str, str]] = []
+    for rel in scene.relations:
+        el, obj = by_id[rel.element_id], by_id[rel.object_id]
+        if rel.kind is RelationKind.REMOTE:
+            entry(el.label, Role.U if el.role is Role.U else Role.O)
+            entry(obj.label)
+            remote.append({"from_object": el.label, "to_object": obj.label, "relation": rel.description})
+            continue
+        e = entry(obj.label)
+        if rel.carrier_id is None:
+            units = e["direct_interactive_units"]
+            if all(u["unit"] != el.label for u in units):
+                units.append({"unit": el.label, "ou_relation": rel.description})
+            continue
+        car = by_id[rel.carrier_id]
+        carriers = e["functional_carriers"]
+        c = next((c for c in carriers if c["carrier"] == car.label), None)
+        if c is None:
+            c = {"carrier": car.label, "oc_relation": "", "interactive_units": []}
+            carriers.append(c)
+        if all(u["unit"] != el.label for u in c["interactive_units"]):
+            c["interactive_units"].append(
+                {"unit": el.label, "cu_relation": rel.description, "ou_relation": rel.description}
+            )
+    return PromptSet.from_present(
+        list(entries.values()),
+        remote,
+        hint_only=hint_only,
+        suppressed=suppressed,
+        scene_type=scene.scene_type.value,
+    )

@@ -6,6 +6,7 @@ import dataclasses
 
 import pytest
 
+from fslam.external import request_key
 from fslam.msgs import CassetteEntry, LlmCallKind, LlmExchange, messages_equal
 from fslam.perceive import (
     SCENE_TEMPLATE,
@@ -16,12 +17,20 @@ from fslam.perceive import (
     LlmReasoner,
     ReasoningStep,
     SimulatedLlmServer,
-    cassette_caller,
     exchanges_by_kind,
 )
 from fslam.pipeline import Cassette, CassetteMissError, CassetteMode
-from fslam.pipeline.cassette import request_key
-from tests.perceive.helpers import BATHROOM, KEY, KITCHEN, KITCHEN_2, KITCHEN_3, MIXED, Sleeps, http_config
+from tests.perceive.helpers import (
+    BATHROOM,
+    KEY,
+    KITCHEN,
+    KITCHEN_2,
+    KITCHEN_3,
+    MIXED,
+    Sleeps,
+    cassette_caller,
+    http_config,
+)
 
 FRAMES = (MIXED, KITCHEN, KITCHEN_2, KITCHEN_3, BATHROOM, KITCHEN_3, ("kettle", "toilet paper"))
 

@@ -9,6 +9,7 @@ import math
 import pytest
 
 from fslam.errors import ConfigError
+from fslam.external import canonical_json, request_key
 from fslam.perceive import (
     Fault,
     LlmAuthError,
@@ -21,7 +22,6 @@ from fslam.perceive import (
     parse_retry_after,
 )
 from fslam.pipeline import Cassette, CassetteMode, ExternalCallError
-from fslam.pipeline.cassette import canonical_json, request_key
 from tests.perceive.helpers import KEY, Sleeps, a_request, http_config
 
 

@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import pytest
 
+from fslam.external import canonical_json, request_key
 from fslam.msgs import LlmCallKind
 from fslam.perceive import (
     ATLAS_TEMPLATE,
@@ -16,7 +17,6 @@ from fslam.perceive import (
     PerceiveError,
     parse_input_block,
 )
-from fslam.pipeline.cassette import canonical_json, request_key
 
 
 def test_input_block_round_trip() -> None:

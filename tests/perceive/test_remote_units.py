@@ -15,12 +15,11 @@ import pytest
 
 from fslam.msgs.base import Role
 from fslam.perceive import KNOWLEDGE, LlmReasoner, canonical_label, label_role, live_caller
-from fslam.perceive.relations2d import PromptSet
 from fslam.perceive.sim_tagger import SYNONYMS, canonical_tag
 from fslam.sources.synthetic import PRESETS, SyntheticSequence, generate_scene, preset
 from fslam.sources.synthetic.trajectory import look_at
 from fslam.sources.synthetic.vocab import RelationKind
-from tests.perceive.helpers import perceive_frames, scene_cfg, sim_client, sim_config
+from tests.perceive.helpers import perceive_frames, prompts_from_scene, scene_cfg, sim_client, sim_config
 
 #: Ground-truth labels of the remote controllers.
 CONTROLLERS = ("light switch", "electric outlet", "remote")
@@ -55,9 +54,9 @@ def test_controller_roles_agree_in_ground_truth_table_and_frame_result(name: str
 
 
 def test_oracle_prompts_make_controllers_standalone_units() -> None:
-    """PromptSet.from_scene: controllers are U, prompted in stage 1, remote sources, without parents."""
+    """prompts_from_scene: controllers are U, prompted in stage 1, remote sources, without parents."""
     cfg = preset("livingroom")
-    prompts = PromptSet.from_scene(generate_scene(cfg.scene, cfg.seed))
+    prompts = prompts_from_scene(generate_scene(cfg.scene, cfg.seed))
     for label in CONTROLLERS:
         assert prompts.role(label) is Role.U
         assert prompts.stage(label) == 1 and not prompts.allowed_parents(label, Role.U)

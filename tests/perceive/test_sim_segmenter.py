@@ -19,6 +19,7 @@ from fslam.perceive.sim_errors import SimPerceptionError
 from fslam.perceive.sim_segmenter import SimDetections, SimSegmenter, SimSegmenterConfig, box_view_stats
 from fslam.perceive.sim_tagger import SYNONYMS, canonical_tag, label_names
 from fslam.sources.synthetic import Scene, SyntheticSequence, preset
+from tests.perceive.helpers import prompts_from_scene
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,7 +57,7 @@ def make_world(name: str, width: int, n_frames: int) -> World:
         T = seq.trajectory[int(i)][1]
         _, inst = seq.renderer.geometry(T)
         frames.append((int(i), inst, T))
-    return World(seq.scene, seq.camera, PromptSet.from_scene(seq.scene), tuple(frames))
+    return World(seq.scene, seq.camera, prompts_from_scene(seq.scene), tuple(frames))
 
 
 @pytest.fixture(scope="module")

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from fslam.config import check_range, config_to_dict, setting
+from fslam.external import ExternalCallError, canonical_json
 from fslam.msgs import (
     DetectionSet,
     Frame,
@@ -37,8 +38,7 @@ from fslam.perceive import LlmClient, LlmConfig, LlmReasoner, SimLlmConfig, Simu
 from fslam.perceive.relations2d import PromptSet
 from fslam.perceive.sim_segmenter import SimSegmenter, SimSegmenterConfig
 from fslam.perceive.sim_tagger import SimTagger, SimTaggerConfig
-from fslam.pipeline.cassette import canonical_json
-from fslam.pipeline.errors import ExternalCallError, PipelineError
+from fslam.pipeline.errors import PipelineError
 from fslam.pipeline.stage import StageContext, StageEnv, StageSpec
 
 __all__ = ["PERCEIVE", "LlmBackend", "PerceiveConfig", "PerceiveStage", "SegmenterBackend", "TaggerBackend"]
