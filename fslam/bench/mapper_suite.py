@@ -959,7 +959,7 @@ def run(
             results are read back from ``out_dir/results.json`` and kept, the speed section replaced).
             Each part records the digests of the code it ran (``code_part1`` / ``code_part2``).
     """
-    from fslam.bench.harness import _code_digests, _default_cache_dir
+    from fslam.bench.jobs import _code_digests, _default_cache_dir
 
     if part not in ("all", "quality", "speed"):
         raise BenchError(f"bench mapper: part {part!r} is not one of all, quality, speed")

@@ -225,7 +225,7 @@ def write_suite_plots(
         results: The harness's ``results`` dict (``summary``, ``perturbation``, ``suite``).
         trajectories: Per sequence: ``title``, ``ground_truth`` and ``estimates`` (see :func:`plot_trajectories`).
     """
-    from fslam.bench.harness import ATE_THRESHOLDS_MM
+    from fslam.bench.aggregate import ATE_THRESHOLDS_MM
 
     out_dir = Path(out_dir)
     written: list[str] = []

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from fslam.bench import harness
+from fslam.bench import jobs
 from fslam.bench.harness import BenchReport, load_suite, run_benchmark, success_curve
 from fslam.bench.perturb import oracle_graph
 from fslam.bench.suites import SUITES, BenchError
@@ -163,10 +163,10 @@ def test_second_run_uses_the_cache(first_run: tuple[Path, BenchReport]) -> None:
 
 def test_record_key_follows_the_config() -> None:
     """Equivalent settings give the same recording key, a changed one another key."""
-    _p, _s, _r, a = harness._resolved_record("synthetic-tiny", ["run.seed=0"])
-    _p, _s, _r, b = harness._resolved_record("synthetic-tiny", ["run.seed=0", "run.seed=0"])
-    _p, _s, _r, c = harness._resolved_record("synthetic-tiny", ["run.seed=1"])
-    assert harness._key(a) == harness._key(b) != harness._key(c)
+    _p, _s, _r, a = jobs._resolved_record("synthetic-tiny", ["run.seed=0"])
+    _p, _s, _r, b = jobs._resolved_record("synthetic-tiny", ["run.seed=0", "run.seed=0"])
+    _p, _s, _r, c = jobs._resolved_record("synthetic-tiny", ["run.seed=1"])
+    assert jobs._key(a) == jobs._key(b) != jobs._key(c)
 
 
 def test_graph_metrics_appear_once_the_log_has_a_graph(

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fslam.bench.harness import _evaluator
+from fslam.bench.evaluate import _evaluator
 from fslam.bench.perturb import (
     UNRELATED_LABELS,
     PerturbConfig,
