@@ -1,14 +1,74 @@
-"""Source-stage messages: the sensor frame."""
+"""Source-stage messages: the sensor frame, and the encoded image files a dataset source read it from."""
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
 
 from fslam.msgs.base import CameraIntrinsics, Value, message
 
-__all__ = ["Frame", "GroundTruthMasks", "GroundTruthScene"]
+__all__ = ["EncodedImage", "Frame", "GroundTruthMasks", "GroundTruthScene", "ImageEncoding"]
+
+
+class ImageEncoding(enum.StrEnum):
+    """Encoding of an image file (the ``format`` strings of ``foxglove.CompressedImage``)."""
+
+    PNG = "png"
+    JPEG = "jpeg"
+
+
+_MAGIC = ((b"\x89PNG\r\n\x1a\n", ImageEncoding.PNG), (b"\xff\xd8\xff", ImageEncoding.JPEG))
+
+
+@dataclass(frozen=True, eq=False)
+class EncodedImage:
+    """The bytes of a PNG or JPEG image file, as a dataset source read them.
+
+    A source attaches them to a :class:`Frame` only when the frame's pixels are exactly the decoded
+    file (no undistortion, rotation or resize), so the log can store the file instead of the pixels and
+    lose nothing. :meth:`decode_rgb` and :meth:`decode_depth` are the one way to decode them, for the
+    sources and for every reader of ``/sensor/rgb`` and ``/sensor/depth``.
+
+    Attributes:
+        format: PNG or JPEG.
+        data: The file's bytes.
+    """
+
+    format: ImageEncoding
+    data: bytes
+
+    @staticmethod
+    def sniff(data: bytes) -> ImageEncoding | None:
+        """The encoding of file bytes by their signature (PNG or JPEG), or None."""
+        for magic, enc in _MAGIC:
+            if data.startswith(magic):
+                return enc
+        return None
+
+    def decode_rgb(self) -> np.ndarray | None:
+        """H×W×3 uint8 RGB pixels (as ``cv2.imread(path, IMREAD_COLOR)`` then BGR→RGB), or None when undecodable."""
+        import cv2
+
+        bgr = self._decode(cv2.IMREAD_COLOR)
+        return None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def decode_depth(self) -> np.ndarray | None:
+        """The stored pixels unchanged (a depth PNG: H×W uint16), or None when undecodable."""
+        import cv2
+
+        return self._decode(cv2.IMREAD_UNCHANGED)
+
+    def _decode(self, flags: int) -> np.ndarray | None:
+        import cv2
+
+        if not self.data:
+            return None
+        try:
+            return cv2.imdecode(np.frombuffer(self.data, dtype=np.uint8), flags)
+        except cv2.error:
+            return None
 
 
 @message(version=1)
@@ -26,6 +86,9 @@ class Frame(Value):
         depth_units_per_m: Depth units per metre (1000 for millimetres, 5000 for TUM).
         camera: Intrinsics of ``rgb`` (and of ``depth``, which is registered to it).
         T_world_cam_gt: 4×4 float64 ground-truth camera-to-world pose, when the source knows it.
+        rgb_file: The image file ``rgb`` was decoded from, when ``rgb`` is exactly that file's pixels
+            (dataset sources); the log then stores the file (``foxglove.CompressedImage``).
+        depth_file: Likewise for ``depth`` (a 16-bit PNG).
     """
 
     frame: int
@@ -35,6 +98,8 @@ class Frame(Value):
     depth_units_per_m: float
     camera: CameraIntrinsics
     T_world_cam_gt: np.ndarray | None
+    rgb_file: EncodedImage | None = None
+    depth_file: EncodedImage | None = None
 
     def depth_m(self) -> np.ndarray | None:
         """Depth in metres as float32 (0 where invalid)."""

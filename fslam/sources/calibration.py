@@ -567,6 +567,11 @@ class ImageTransform:
         self.plan = plan_resize(cam.width, cam.height, resize)
         self.camera = cam if self.plan is None else self.plan.intrinsics(cam)
 
+    @property
+    def is_identity(self) -> bool:
+        """True when :meth:`apply` returns its images unchanged (no undistortion, no resize or crop)."""
+        return self._maps is None and self.plan is None
+
     def apply(self, rgb: np.ndarray, depth: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
         """Transform an RGB image and its registered depth (of the calibration's size)."""
         if self._maps is not None:

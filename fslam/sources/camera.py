@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from fslam.config import check_range, setting
-from fslam.eval.ate import Trajectory
+from fslam.geom.trajectory import Trajectory
 from fslam.msgs import CameraIntrinsics, Frame
 from fslam.sources.calibration import Calibration, ImageTransform, ResizeConfig, intrinsics_from_fov
 from fslam.sources.errors import SourceError

@@ -38,21 +38,14 @@ class TumSource:
 
     def describe(self) -> dict[str, Any]:
         """Source description for the log."""
-        return {
-            "name": f"TUM RGB-D {self.seq.root.name}",
-            "path": str(self.seq.root.resolve()),
-            "camera": str(self.seq.camera_kind.value),
-            "frames": len(self.seq),
-        }
+        return self.seq.describe()
 
     def attachments(self) -> list[tuple[str, str, bytes]]:
         """The ground-truth file, when the folder has one."""
-        out = []
-        for name in ("groundtruth.txt",):
-            p = self.seq.root / name
-            if p.is_file():
-                out.append((f"ground_truth/{name}", "text/plain", p.read_bytes()))
-        return out
+        p = self.seq.groundtruth_file
+        if p is None:
+            return []
+        return [(f"ground_truth/{p.name}", "text/plain", p.read_bytes())]
 
     def frames(self) -> Iterator[Frame]:
         """The frames in order."""

@@ -44,21 +44,16 @@ from fslam.sources.calibration import (
 from fslam.sources.errors import SourceError
 from fslam.sources.images import (
     IMAGE_SUFFIXES,
-    ImageFrame,
-    IndexedReader,
+    FileSequence,
     check_increasing,
-    check_size,
-    frame_depth_units,
     list_images,
     load_calibration,
-    read_depth_image,
-    read_rgb_image,
+    match_depth,
 )
 
 __all__ = ["FunGraph3DConfig", "FunGraph3DImages", "FunGraph3DSequence", "open_fungraph3d"]
 
 _FRAME_N = re.compile(r"frame_(\d+)")
-_TRANSFORM_CACHE = 8
 
 
 class FunGraph3DImages(enum.StrEnum):
@@ -159,7 +154,7 @@ def _match_poses(files: list[Path], images: list[ColmapImage]) -> list[ColmapIma
     return out
 
 
-class FunGraph3DSequence(IndexedReader):
+class FunGraph3DSequence(FileSequence):
     """An opened FunGraph3D sequence; images are read lazily, files are indexed and checked on open.
 
     Args:
@@ -191,15 +186,7 @@ class FunGraph3DSequence(IndexedReader):
         depth: list[Path] | None = None
         depth_dir = self.sequence_dir / "depth"
         if self.layout == "rgb" and cfg.use_depth and depth_dir.is_dir():
-            by_stem = {p.stem: p for p in depth_dir.iterdir() if p.suffix.lower() == ".png"}
-            depth = []
-            for k, p in enumerate(files):
-                d = by_stem.get(p.stem)
-                if d is None:
-                    raise SourceError(
-                        f"{self.image_dir}: frame {k} ({p.name}) has no depth image {depth_dir / (p.stem + '.png')}"
-                    )
-                depth.append(d)
+            depth = match_depth(files, depth_dir, str(self.image_dir))
 
         keep = list(range(len(files)))
         if cfg.drop_frames_without_pose:
@@ -216,7 +203,6 @@ class FunGraph3DSequence(IndexedReader):
         self._stamps = [stamps[k] for k in keep]
         self._calibs = [calibs[k] for k in keep]
         self._gt = [None if registered[k] is None else registered[k].T_world_cam for k in keep]  # type: ignore[union-attr]
-        self._transforms: dict[tuple[float, ...], ImageTransform] = {}
 
     def _calibrations(self, files: list[Path], registered: list[ColmapImage | None]) -> list[Calibration]:
         cfg = self.config
@@ -255,79 +241,23 @@ class FunGraph3DSequence(IndexedReader):
         )
 
     def _transform(self, calib: Calibration) -> ImageTransform:
-        key = calib.key()
-        t = self._transforms.get(key)
-        if t is None:
-            if len(self._transforms) >= _TRANSFORM_CACHE:
-                self._transforms.pop(next(iter(self._transforms)))
-            t = ImageTransform(calib, self.config.resize, undistort=self.config.undistort)
-            self._transforms[key] = t
-        return t
+        return self._cached(
+            calib, lambda: ImageTransform(calib, self.config.resize, undistort=self.config.undistort)
+        )
 
-    @property
-    def has_depth(self) -> bool:
-        """True when frames carry depth (rgb/ layout with depth/)."""
-        return self._depth is not None
+    def _camera_of(self, calib: Calibration) -> CameraIntrinsics:
+        return self._transform(calib).camera
 
-    @property
-    def intrinsics(self) -> CameraIntrinsics:
-        """Intrinsics of frame 0 (after undistortion and resize); see ``per_frame_intrinsics``."""
-        return self._transform(self._calibs[0]).camera
-
-    @property
-    def per_frame_intrinsics(self) -> bool:
-        """True when frames have different calibrations (per-image COLMAP cameras)."""
-        return len({c.key() for c in self._calibs}) > 1
+    def _apply(
+        self, calib: Calibration, rgb: np.ndarray, depth: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None, bool]:
+        t = self._transform(calib)
+        rgb, depth = t.apply(rgb, depth)
+        return rgb, depth, t.is_identity
 
     def describe(self) -> dict[str, Any]:
         """Source description for the log."""
-        cam = self.intrinsics
-        return {
-            "name": "fungraph3d",
-            "path": str(self.root),
-            "layout": self.layout,
-            "frames": len(self),
-            "size": [cam.width, cam.height],
-            "has_depth": self.has_depth,
-            "stamps": self.stamp_source,
-            "intrinsics": self._calibs[0].describe(),
-            "per_frame_intrinsics": self.per_frame_intrinsics,
-            "groundtruth": None if self.groundtruth_file is None else str(self.groundtruth_file),
-            "frames_with_gt": sum(T is not None for T in self._gt),
-        }
-
-    def frame(self, i: int) -> ImageFrame:
-        """Read frame ``i``.
-
-        Raises:
-            SourceError: An image cannot be decoded or has the wrong size or type.
-        """
-        self._check_index(i, str(self.image_dir))
-        where = f"{self.image_dir}: frame {i}"
-        path = self._files[i]
-        calib = self._calibs[i]
-        rgb = read_rgb_image(path, where)
-        check_size(rgb, calib.camera, where, "rgb image", path)
-        depth = None
-        dpath = None
-        if self._depth is not None:
-            dpath = self._depth[i]
-            depth = read_depth_image(dpath, where)
-            check_size(depth, calib.camera, where, "depth image", dpath)
-        t = self._transform(calib)
-        rgb, depth = t.apply(rgb, depth)
-        T = self._gt[i]
-        return ImageFrame(
-            index=i,
-            stamp_ns=self._stamps[i],
-            rgb=rgb,
-            depth=depth,
-            depth_units_per_m=frame_depth_units(depth, self.config.depth_units_per_m),
-            camera=t.camera,
-            T_world_cam_gt=None if T is None else np.array(T, copy=True),
-            rgb_path=path,
-            depth_path=dpath,
-        )
+        return self._describe_sequence("fungraph3d", self.groundtruth_file)
 
 
 def open_fungraph3d(root: str | Path, config: FunGraph3DConfig | None = None) -> FunGraph3DSequence:

@@ -28,19 +28,25 @@ from __future__ import annotations
 import contextlib
 import enum
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from decimal import Decimal, InvalidOperation
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import cv2
 import numpy as np
 
 from fslam.config import check_range, setting
 from fslam.errors import FslamError
-from fslam.eval.ate import Trajectory, associate, read_tum_trajectory
+from fslam.geom.trajectory import (
+    Trajectory,
+    TrajectoryFormat,
+    associate,
+    parse_stamp_ns,
+    read_trajectory,
+)
 from fslam.msgs import CameraIntrinsics, Frame
+from fslam.msgs.sensor import EncodedImage, ImageEncoding
 from fslam.sources.calibration import (
     Calibration,
     ImageTransform,
@@ -54,6 +60,7 @@ __all__ = [
     "IMAGE_SUFFIXES",
     "RGB_ONLY_DEPTH_UNITS_PER_M",
     "VIDEO_SUFFIXES",
+    "FileSequence",
     "ImageFolder",
     "ImageFolderConfig",
     "ImageFrame",
@@ -68,11 +75,16 @@ __all__ = [
     "frame_depth_units",
     "list_images",
     "load_calibration",
+    "load_groundtruth",
+    "match_depth",
+    "match_groundtruth",
     "natural_key",
     "open_image_folder",
     "open_video",
     "quiet_opencv",
+    "read_depth_file",
     "read_depth_image",
+    "read_rgb_file",
     "read_rgb_image",
     "require_depth",
 ]
@@ -83,6 +95,10 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov")
 #: ``depth_units_per_m`` of RGB-only frames (no depth; the log's default depth channel scale).
 RGB_ONLY_DEPTH_UNITS_PER_M = 1000.0
+#: Calibrations whose undistortion maps a reader keeps.
+_TRANSFORM_CACHE = 8
+
+_T = TypeVar("_T")
 
 
 # ------------------------------------------------------------------------------------------ frames
@@ -102,6 +118,8 @@ class ImageFrame:
         T_world_cam_gt: 4×4 float64 ground-truth camera-to-world pose, or None.
         rgb_path: The colour image file (None for video and camera frames).
         depth_path: The depth image file, or None.
+        rgb_file: The bytes of ``rgb_path`` when ``rgb`` is exactly its decoded pixels, else None.
+        depth_file: Likewise for ``depth_path``.
     """
 
     index: int
@@ -113,6 +131,8 @@ class ImageFrame:
     T_world_cam_gt: np.ndarray | None
     rgb_path: Path | None = None
     depth_path: Path | None = None
+    rgb_file: EncodedImage | None = None
+    depth_file: EncodedImage | None = None
 
     def depth_m(self) -> np.ndarray | None:
         """Depth in metres, float32 (0 where invalid), or None."""
@@ -130,6 +150,8 @@ class ImageFrame:
             depth_units_per_m=self.depth_units_per_m,
             camera=self.camera,
             T_world_cam_gt=self.T_world_cam_gt,
+            rgb_file=self.rgb_file,
+            depth_file=self.depth_file,
         )
 
 
@@ -216,6 +238,116 @@ class IndexedReader:
             raise SourceError(f"{what}: frame {i} out of range (0..{len(self._stamps) - 1})")
 
 
+class FileSequence(IndexedReader):
+    """A finite reader of image files with optional depth files and a calibration per frame.
+
+    Subclasses set ``image_dir`` (named in errors), ``config`` (with ``depth_units_per_m``), ``_files``,
+    ``_depth`` (None for RGB only), ``_calibs``, ``_stamps`` and ``_gt``, and say how a raw image of a
+    calibration becomes an output image (:meth:`_camera_of`, :meth:`_apply`). A frame whose output pixels
+    are the files' decoded pixels carries the files' bytes (``rgb_file`` / ``depth_file``).
+    """
+
+    image_dir: Path
+    config: Any
+    _files: list[Path]
+    _depth: list[Path] | None
+    _calibs: list[Calibration]
+
+    def _camera_of(self, calib: Calibration) -> CameraIntrinsics:  # pragma: no cover - overridden
+        """Intrinsics of the output images of a calibration."""
+        raise NotImplementedError
+
+    def _apply(
+        self, calib: Calibration, rgb: np.ndarray, depth: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None, bool]:  # pragma: no cover - overridden
+        """Output images of raw images of ``calib``, and whether they are the raw pixels unchanged."""
+        raise NotImplementedError
+
+    def _cached(self, calib: Calibration, make: Callable[[], _T]) -> _T:
+        """A per-calibration object (undistortion maps), the last few kept."""
+        cache: dict[tuple[float, ...], Any] = self.__dict__.setdefault("_transform_cache", {})
+        key = calib.key()
+        if key not in cache:
+            if len(cache) >= _TRANSFORM_CACHE:
+                cache.pop(next(iter(cache)))
+            cache[key] = make()
+        return cache[key]
+
+    @property
+    def has_depth(self) -> bool:
+        """True when frames carry depth."""
+        return self._depth is not None
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """Intrinsics of frame 0 (after undistortion, rotation and resize); see ``per_frame_intrinsics``."""
+        return self._camera_of(self._calibs[0])
+
+    @property
+    def per_frame_intrinsics(self) -> bool:
+        """True when frames have different calibrations."""
+        return len({c.key() for c in self._calibs}) > 1
+
+    def _describe_sequence(
+        self,
+        name: str,
+        groundtruth: Path | None,
+        middle: dict[str, Any] | None = None,
+        tail: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        """The description of a dataset sequence (``middle`` before the ground truth, ``tail`` after)."""
+        cam = self.intrinsics
+        out: dict[str, Any] = {
+            "name": name,
+            "path": str(getattr(self, "root", self.image_dir)),
+            "layout": getattr(self, "layout", None),
+            "frames": len(self),
+            "size": [cam.width, cam.height],
+            "has_depth": self.has_depth,
+            "stamps": getattr(self, "stamp_source", None),
+            "intrinsics": self._calibs[0].describe(),
+            "per_frame_intrinsics": self.per_frame_intrinsics,
+        }
+        out.update(middle or {})
+        out["groundtruth"] = None if groundtruth is None else str(groundtruth)
+        out["frames_with_gt"] = sum(T is not None for T in self._gt)
+        out.update(tail or {})
+        return out
+
+    def frame(self, i: int) -> ImageFrame:
+        """Read frame ``i``.
+
+        Raises:
+            SourceError: An image cannot be decoded or has the wrong size or type.
+        """
+        self._check_index(i, str(self.image_dir))
+        where = f"{self.image_dir}: frame {i}"
+        path = self._files[i]
+        calib = self._calibs[i]
+        rgb, rgb_file = read_rgb_file(path, where)
+        check_size(rgb, calib.camera, where, "rgb image", path)
+        depth = dpath = depth_file = None
+        if self._depth is not None:
+            dpath = self._depth[i]
+            depth, depth_file = read_depth_file(dpath, where)
+            check_size(depth, calib.camera, where, "depth image", dpath)
+        rgb, depth, unchanged = self._apply(calib, rgb, depth)
+        T = self._gt[i]
+        return ImageFrame(
+            index=i,
+            stamp_ns=self._stamps[i],
+            rgb=rgb,
+            depth=depth,
+            depth_units_per_m=frame_depth_units(depth, self.config.depth_units_per_m),
+            camera=self._camera_of(calib),
+            T_world_cam_gt=None if T is None else np.array(T, dtype=np.float64, copy=True),
+            rgb_path=path,
+            depth_path=dpath,
+            rgb_file=rgb_file if unchanged else None,
+            depth_file=depth_file if unchanged else None,
+        )
+
+
 def require_depth(reader: SourceReader, backbone_name: str) -> None:
     """Refuse an RGB-only source for a backbone that needs depth, naming what can track it instead.
 
@@ -284,32 +416,103 @@ def list_images(folder: Path, what: str = "image folder") -> list[Path]:
     return files
 
 
-def read_rgb_image(path: Path, where: str) -> np.ndarray:
-    """Read a colour image as H×W×3 uint8 RGB.
+def _read_image_file(path: Path, where: str, what: str) -> tuple[EncodedImage, bool]:
+    """The file's bytes, and whether they are PNG or JPEG (only those are kept for the log)."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise SourceError(f"{where}: cannot read {what} {path} ({exc.strerror or exc})") from None
+    enc = EncodedImage.sniff(data)
+    # the decoder reads the format from the bytes; the label only matters for a file that is kept
+    return EncodedImage(enc or ImageEncoding.PNG, data), enc is not None
+
+
+def read_rgb_file(path: Path, where: str) -> tuple[np.ndarray, EncodedImage | None]:
+    """Read a colour image as H×W×3 uint8 RGB, with the file's bytes when it is a PNG or JPEG.
+
+    The pixels are what ``cv2.imread(path, IMREAD_COLOR)`` gives (in RGB order), decoded from the
+    returned bytes by :meth:`EncodedImage.decode_rgb`, so a log that stores the bytes loses nothing.
 
     Raises:
-        SourceError: The file cannot be decoded (names ``where`` and the file).
+        SourceError: The file cannot be read or decoded (names ``where`` and the file).
     """
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
+    f, keep = _read_image_file(path, where, "rgb image")
+    rgb = f.decode_rgb()
+    if rgb is None:
         raise SourceError(f"{where}: cannot decode rgb image {path}")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return rgb, f if keep else None
 
 
-def read_depth_image(path: Path, where: str) -> np.ndarray:
-    """Read a single-channel 16-bit depth image.
+def read_rgb_image(path: Path, where: str) -> np.ndarray:
+    """Read a colour image as H×W×3 uint8 RGB (see :func:`read_rgb_file`)."""
+    return read_rgb_file(path, where)[0]
+
+
+def read_depth_file(path: Path, where: str) -> tuple[np.ndarray, EncodedImage | None]:
+    """Read a single-channel 16-bit depth image, with the file's bytes when it is a PNG.
 
     Raises:
-        SourceError: The file cannot be decoded or is not single-channel 16-bit.
+        SourceError: The file cannot be read or decoded, or is not single-channel 16-bit.
     """
-    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    f, keep = _read_image_file(path, where, "depth image")
+    depth = f.decode_depth()
     if depth is None:
         raise SourceError(f"{where}: cannot decode depth image {path}")
     if depth.ndim != 2 or depth.dtype != np.uint16:
         raise SourceError(
             f"{where}: depth image {path} must be single-channel 16-bit, got {depth.dtype} {depth.shape}"
         )
-    return depth
+    return depth, f if keep and f.format is ImageEncoding.PNG else None
+
+
+def read_depth_image(path: Path, where: str) -> np.ndarray:
+    """Read a single-channel 16-bit depth image (see :func:`read_depth_file`)."""
+    return read_depth_file(path, where)[0]
+
+
+def match_depth(files: list[Path], depth_dir: Path, where: str, hint: str = "") -> list[Path]:
+    """The depth PNG of every image, matched by file stem.
+
+    Raises:
+        SourceError: The folder is missing, or an image has no depth PNG (names the frame, the image and
+            the expected depth file; ``hint`` is appended).
+    """
+    if not depth_dir.is_dir():
+        raise SourceError(f"{depth_dir}: depth folder not found ({where})")
+    by_stem = {p.stem: p for p in depth_dir.iterdir() if p.suffix.lower() == ".png"}
+    out = []
+    for k, p in enumerate(files):
+        d = by_stem.get(p.stem)
+        if d is None:
+            raise SourceError(
+                f"{where}: frame {k} ({p.name}) has no depth image {depth_dir / (p.stem + '.png')}{hint}"
+            )
+        out.append(d)
+    return out
+
+
+def load_groundtruth(path: str | Path, fmt: TrajectoryFormat, frame_stamps_ns: list[int]) -> Trajectory:
+    """Read a ground-truth trajectory file: TUM, or an ICL-NUIM / Open3D ``.log``.
+
+    A ``.log`` holds frame indices: index ``k`` takes ``frame_stamps_ns[k]``, the stamp of the ``k``-th
+    frame the source lists (before stride and ``max_frames``), so its poses match their frames exactly.
+
+    Raises:
+        SourceError: The file cannot be read or is malformed (names the file and line).
+    """
+    try:
+        return read_trajectory(path, fmt, frame_stamps_ns=frame_stamps_ns)
+    except FslamError as exc:
+        raise SourceError(str(exc)) from None
+
+
+def match_groundtruth(traj: Trajectory, stamps_ns: list[int], max_diff_s: float) -> list[np.ndarray | None]:
+    """The pose of every frame stamp: one to one by nearest stamp within ``max_diff_s``, else None."""
+    out: list[np.ndarray | None] = [None] * len(stamps_ns)
+    ei, gi = associate(np.array(stamps_ns, dtype=np.int64), traj.stamp_ns, max_diff_s=max_diff_s)
+    for i, j in zip(ei.tolist(), gi.tolist(), strict=True):
+        out[i] = traj.T_world_cam[j].copy()
+    return out
 
 
 def frame_depth_units(depth: np.ndarray | None, units_per_m: float) -> float:
@@ -352,14 +555,6 @@ def _fov_calibration(width: int, height: int, fov_deg: float) -> Calibration:
 
 _LAST_INT = re.compile(r"(\d+)(?!.*\d)")
 _LAST_NUMBER = re.compile(r"(\d+(?:\.\d+)?)(?!.*\d)")
-
-
-def _seconds_ns(token: str, where: str) -> int:
-    try:
-        value = Decimal(token)
-    except InvalidOperation:
-        raise SourceError(f"{where}: {token!r} is not a number") from None
-    return int((value * 1_000_000_000).to_integral_value())
 
 
 def check_increasing(stamps: list[int], names: list[str], where: str) -> None:
@@ -405,7 +600,12 @@ class ImageFolderConfig:
     )
     undistort: bool = setting(True, "Undistort images when the calibration has distortion coefficients.")
     groundtruth: str = setting(
-        "", "TUM trajectory (timestamp tx ty tz qx qy qz qw, camera-to-world) for ground truth."
+        "",
+        "Ground-truth trajectory: TUM (timestamp tx ty tz qx qy qz qw, camera-to-world) or ICL-NUIM / "
+        "Open3D .log (frame k = the k-th image).",
+    )
+    groundtruth_format: TrajectoryFormat = setting(
+        TrajectoryFormat.AUTO, "Format of groundtruth: tum, log, or auto (.log by extension, else tum)."
     )
     gt_max_diff_s: float = setting(0.02, "Largest frame / ground-truth stamp difference (seconds).")
     resize: ResizeConfig = field(default_factory=ResizeConfig)
@@ -434,37 +634,12 @@ def _number_stamps(files: list[Path], mode: StampSource, fps: float, where: str)
     if mode is StampSource.FRAME_NUMBER:
         first = int(tokens[0])
         return [round((int(t) - first) * 1e9 / fps) for t in tokens]
-    return [_seconds_ns(t, f"{where}/{p.name}") for t, p in zip(tokens, files, strict=True)]
+    return [
+        parse_stamp_ns(t, f"{where}/{p.name}", error=SourceError) for t, p in zip(tokens, files, strict=True)
+    ]
 
 
-def _match_depth(files: list[Path], depth_dir: Path, where: str) -> list[Path]:
-    if not depth_dir.is_dir():
-        raise SourceError(f"{depth_dir}: depth folder not found ({where})")
-    by_stem = {p.stem: p for p in depth_dir.iterdir() if p.suffix.lower() == ".png"}
-    out = []
-    for k, p in enumerate(files):
-        d = by_stem.get(p.stem)
-        if d is None:
-            raise SourceError(
-                f"{where}: frame {k} ({p.name}) has no depth image {depth_dir / (p.stem + '.png')}"
-            )
-        out.append(d)
-    return out
-
-
-def _tum_groundtruth(path: str, stamps: list[int], max_diff_s: float) -> list[np.ndarray | None]:
-    try:
-        traj = read_tum_trajectory(path)
-    except FslamError as exc:
-        raise SourceError(str(exc)) from None
-    out: list[np.ndarray | None] = [None] * len(stamps)
-    ei, gi = associate(np.array(stamps, dtype=np.int64), traj.stamp_ns, max_diff_s=max_diff_s)
-    for i, j in zip(ei.tolist(), gi.tolist(), strict=True):
-        out[i] = traj.T_world_cam[j].copy()
-    return out
-
-
-class ImageFolder(IndexedReader):
+class ImageFolder(FileSequence):
     """A folder of colour images (optionally with a depth folder); images are read lazily.
 
     Args:
@@ -477,12 +652,12 @@ class ImageFolder(IndexedReader):
     """
 
     def __init__(self, root: str | Path, config: ImageFolderConfig | None = None) -> None:
-        self.root = Path(root)
+        self.root = self.image_dir = Path(root)
         self.config = cfg = config if config is not None else ImageFolderConfig()
         files = list_images(self.root)
         stamps = _number_stamps(files, cfg.stamps, cfg.fps, str(self.root))
         check_increasing(stamps, [p.name for p in files], str(self.root))
-        depth = _match_depth(files, Path(cfg.depth_dir), str(self.root)) if cfg.depth_dir else None
+        depth = match_depth(files, Path(cfg.depth_dir), str(self.root)) if cfg.depth_dir else None
         if cfg.calibration:
             calib = load_calibration(cfg.calibration, "source.images.calibration")
         else:
@@ -496,21 +671,25 @@ class ImageFolder(IndexedReader):
         self._files = [files[k] for k in keep]
         self._depth = None if depth is None else [depth[k] for k in keep]
         self._stamps = [stamps[k] for k in keep]
+        self._calibs = [calib] * len(keep)
         self._gt = (
-            _tum_groundtruth(cfg.groundtruth, self._stamps, cfg.gt_max_diff_s)
+            match_groundtruth(
+                load_groundtruth(cfg.groundtruth, cfg.groundtruth_format, stamps),
+                self._stamps,
+                cfg.gt_max_diff_s,
+            )
             if cfg.groundtruth
             else [None] * len(self._stamps)
         )
 
-    @property
-    def has_depth(self) -> bool:
-        """True when a depth folder is configured."""
-        return self._depth is not None
-
-    @property
-    def intrinsics(self) -> CameraIntrinsics:
-        """Intrinsics of the frames (after undistortion and resize)."""
+    def _camera_of(self, calib: Calibration) -> CameraIntrinsics:
         return self._transform.camera
+
+    def _apply(
+        self, calib: Calibration, rgb: np.ndarray, depth: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None, bool]:
+        rgb, depth = self._transform.apply(rgb, depth)
+        return rgb, depth, self._transform.is_identity
 
     def describe(self) -> dict[str, Any]:
         """Source description for the log."""
@@ -527,38 +706,6 @@ class ImageFolder(IndexedReader):
             "groundtruth": self.config.groundtruth or None,
             "frames_with_gt": sum(T is not None for T in self._gt),
         }
-
-    def frame(self, i: int) -> ImageFrame:
-        """Read frame ``i``.
-
-        Raises:
-            SourceError: An image cannot be decoded or has the wrong size or type.
-        """
-        self._check_index(i, str(self.root))
-        where = f"{self.root}: frame {i}"
-        path = self._files[i]
-        rgb = read_rgb_image(path, where)
-        cam = self.calibration.camera
-        check_size(rgb, cam, where, "rgb image", path)
-        depth = None
-        dpath = None
-        if self._depth is not None:
-            dpath = self._depth[i]
-            depth = read_depth_image(dpath, where)
-            check_size(depth, cam, where, "depth image", dpath)
-        rgb, depth = self._transform.apply(rgb, depth)
-        T = self._gt[i]
-        return ImageFrame(
-            index=i,
-            stamp_ns=self._stamps[i],
-            rgb=rgb,
-            depth=depth,
-            depth_units_per_m=frame_depth_units(depth, self.config.depth_units_per_m),
-            camera=self._transform.camera,
-            T_world_cam_gt=None if T is None else T.copy(),
-            rgb_path=path,
-            depth_path=dpath,
-        )
 
 
 def open_image_folder(root: str | Path, config: ImageFolderConfig | None = None) -> ImageFolder:

@@ -41,7 +41,6 @@ import enum
 import itertools
 import re
 from dataclasses import dataclass, field
-from decimal import Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any
 
@@ -49,8 +48,8 @@ import cv2
 import numpy as np
 
 from fslam.config import check_range, setting
-from fslam.eval.ate import Trajectory
 from fslam.geom.se3 import exp_so3, inv_T, log_so3, make_T
+from fslam.geom.trajectory import Trajectory, parse_stamp_ns
 from fslam.msgs import CameraIntrinsics
 from fslam.sources.calibration import (
     Calibration,
@@ -62,15 +61,11 @@ from fslam.sources.calibration import (
 from fslam.sources.errors import SourceError
 from fslam.sources.images import (
     IMAGE_SUFFIXES,
-    ImageFrame,
-    IndexedReader,
+    FileSequence,
     check_increasing,
-    check_size,
-    frame_depth_units,
     list_images,
     load_calibration,
-    read_depth_image,
-    read_rgb_image,
+    match_depth,
 )
 
 __all__ = [
@@ -201,16 +196,6 @@ class SceneFun3DConfig:
 # ------------------------------------------------------------------------------------ trajectories
 
 
-def _seconds_ns(token: str, where: str) -> int:
-    try:
-        value = Decimal(token)
-    except InvalidOperation:
-        raise SourceError(f"{where}: timestamp {token!r} is not a number") from None
-    if not value.is_finite():
-        raise SourceError(f"{where}: timestamp {token!r} is not finite")
-    return int((value * 1_000_000_000).to_integral_value())
-
-
 def read_traj(path: str | Path) -> Trajectory:
     """Read a SceneFun3D / ARKitScenes ``.traj`` file as camera-to-world poses, sorted by stamp.
 
@@ -237,7 +222,7 @@ def read_traj(path: str | Path) -> Trajectory:
         tok = line.replace(",", " ").split()
         if len(tok) != 7:
             raise SourceError(f"{where}: expected 'timestamp rx ry rz tx ty tz', got {len(tok)} values")
-        stamp = _seconds_ns(tok[0], where)
+        stamp = parse_stamp_ns(tok[0], where, error=SourceError)
         try:
             vals = np.array([float(t) for t in tok[1:]])
         except ValueError:
@@ -387,7 +372,7 @@ def _resolve(root: Path, choice: SceneFun3DImages) -> tuple[str, Path, Path]:
     raise SourceError(f"{root}: not a SceneFun3D sequence (no {want} image folder)")
 
 
-class SceneFun3DSequence(IndexedReader):
+class SceneFun3DSequence(FileSequence):
     """An opened SceneFun3D sequence; images are read lazily, files are indexed and checked on open.
 
     Args:
@@ -409,7 +394,11 @@ class SceneFun3DSequence(IndexedReader):
         name_stamps: list[int | None] = []
         for p in files:
             m = _NAME_STAMP.search(p.stem)
-            name_stamps.append(None if m is None else _seconds_ns(m.group(1), f"{self.image_dir}/{p.name}"))
+            name_stamps.append(
+                None
+                if m is None
+                else parse_stamp_ns(m.group(1), f"{self.image_dir}/{p.name}", error=SourceError)
+            )
         self.stamp_source = self._stamp_source(files, name_stamps)
         if self.stamp_source == "filename":
             stamps = [s for s in name_stamps if s is not None]
@@ -419,7 +408,7 @@ class SceneFun3DSequence(IndexedReader):
 
         self.sky = self._sky_direction(files)
         calibs = self._calibrations(files, spec)
-        depth = self._depth(files, spec)
+        depth = self._depth_files(files, spec)
 
         self.trajectory_file = self._trajectory_file(spec)
         gt: list[np.ndarray | None] = [None] * len(files)
@@ -446,7 +435,6 @@ class SceneFun3DSequence(IndexedReader):
         _, T_old_new = sky_rotation(self.sky, self._calibs[0].camera)
         self._T_old_new = T_old_new
         self._gt = [None if gt[k] is None else gt[k] @ T_old_new for k in keep]  # type: ignore[operator]
-        self._transforms: dict[tuple[float, ...], tuple[ImageTransform, ImageTransform]] = {}
 
     # -------------------------------------------------------------------------------------- open
 
@@ -517,24 +505,18 @@ class SceneFun3DSequence(IndexedReader):
             f"one *.pincam or *calib*.yaml{f' (found {found})' if found else ''}; set source.scenefun3d.calibration"
         )
 
-    def _depth(self, files: list[Path], spec: _Layout) -> list[Path] | None:
+    def _depth_files(self, files: list[Path], spec: _Layout) -> list[Path] | None:
         if not self.config.use_depth:
             return None
         folders = [self.sequence_dir / d for d in spec.depth if (self.sequence_dir / d).is_dir()]
         if not folders:
             return None
-        folder = folders[0]
-        by_stem = {p.stem: p for p in folder.iterdir() if p.suffix.lower() == ".png"}
-        out = []
-        for k, p in enumerate(files):
-            d = by_stem.get(p.stem)
-            if d is None:
-                raise SourceError(
-                    f"{self.image_dir}: frame {k} ({p.name}) has no depth image {folder / (p.stem + '.png')}; "
-                    "set source.scenefun3d.use_depth = false to read RGB only"
-                )
-            out.append(d)
-        return out
+        return match_depth(
+            files,
+            folders[0],
+            str(self.image_dir),
+            "; set source.scenefun3d.use_depth = false to read RGB only",
+        )
 
     def _trajectory_file(self, spec: _Layout) -> Path | None:
         choice = self.config.trajectory
@@ -554,77 +536,23 @@ class SceneFun3DSequence(IndexedReader):
 
     def _transform(self, calib: Calibration) -> tuple[ImageTransform, ImageTransform]:
         """(undistortion at the stored orientation, resize of the sky-up image) for a calibration."""
-        key = calib.key()
-        t = self._transforms.get(key)
-        if t is None:
-            if len(self._transforms) >= 8:
-                self._transforms.pop(next(iter(self._transforms)))
+
+        def make() -> tuple[ImageTransform, ImageTransform]:
             first = ImageTransform(calib, ResizeConfig(), undistort=self.config.undistort)
             rotated, _ = sky_rotation(self.sky, calib.camera)
             second = ImageTransform(
                 Calibration(rotated, (), calib.source), self.config.resize, undistort=False
             )
-            t = (first, second)
-            self._transforms[key] = t
-        return t
+            return first, second
 
-    @property
-    def has_depth(self) -> bool:
-        """True when frames carry depth."""
-        return self._depth is not None
+        return self._cached(calib, make)
 
-    @property
-    def intrinsics(self) -> CameraIntrinsics:
-        """Intrinsics of frame 0 (after rotation and resize); see ``per_frame_intrinsics``."""
-        return self._transform(self._calibs[0])[1].camera
+    def _camera_of(self, calib: Calibration) -> CameraIntrinsics:
+        return self._transform(calib)[1].camera
 
-    @property
-    def per_frame_intrinsics(self) -> bool:
-        """True when frames have different calibrations (per-frame ``.pincam`` files that differ)."""
-        return len({c.key() for c in self._calibs}) > 1
-
-    def describe(self) -> dict[str, Any]:
-        """Source description for the log."""
-        cam = self.intrinsics
-        return {
-            "name": "scenefun3d",
-            "path": str(self.root),
-            "layout": self.layout,
-            "frames": len(self),
-            "size": [cam.width, cam.height],
-            "has_depth": self.has_depth,
-            "stamps": self.stamp_source,
-            "intrinsics": self._calibs[0].describe(),
-            "per_frame_intrinsics": self.per_frame_intrinsics,
-            "sky_direction": self.sky.value,
-            "groundtruth": None if self.trajectory_file is None else str(self.trajectory_file),
-            "frames_with_gt": sum(T is not None for T in self._gt),
-            "frames_with_interpolated_gt": sum(self._interpolated),
-        }
-
-    def gt_interpolated(self, i: int) -> bool:
-        """True when frame ``i``'s ground-truth pose was interpolated between two trajectory poses."""
-        self._check_index(i, str(self.image_dir))
-        return self._interpolated[i]
-
-    def frame(self, i: int) -> ImageFrame:
-        """Read frame ``i``.
-
-        Raises:
-            SourceError: An image cannot be decoded or has the wrong size or type.
-        """
-        self._check_index(i, str(self.image_dir))
-        where = f"{self.image_dir}: frame {i}"
-        path = self._files[i]
-        calib = self._calibs[i]
-        rgb = read_rgb_image(path, where)
-        check_size(rgb, calib.camera, where, "rgb image", path)
-        depth = None
-        dpath = None
-        if self._depth is not None:
-            dpath = self._depth[i]
-            depth = read_depth_image(dpath, where)
-            check_size(depth, calib.camera, where, "depth image", dpath)
+    def _apply(
+        self, calib: Calibration, rgb: np.ndarray, depth: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None, bool]:
         first, second = self._transform(calib)
         rgb, depth = first.apply(rgb, depth)
         if self.sky is not SkyDirection.UP:
@@ -632,18 +560,21 @@ class SceneFun3DSequence(IndexedReader):
             rgb = cv2.rotate(rgb, flag)
             depth = None if depth is None else cv2.rotate(depth, flag)
         rgb, depth = second.apply(rgb, depth)
-        T = self._gt[i]
-        return ImageFrame(
-            index=i,
-            stamp_ns=self._stamps[i],
-            rgb=rgb,
-            depth=depth,
-            depth_units_per_m=frame_depth_units(depth, self.config.depth_units_per_m),
-            camera=second.camera,
-            T_world_cam_gt=None if T is None else T.copy(),
-            rgb_path=path,
-            depth_path=dpath,
+        return rgb, depth, first.is_identity and second.is_identity and self.sky is SkyDirection.UP
+
+    def describe(self) -> dict[str, Any]:
+        """Source description for the log."""
+        return self._describe_sequence(
+            "scenefun3d",
+            self.trajectory_file,
+            middle={"sky_direction": self.sky.value},
+            tail={"frames_with_interpolated_gt": sum(self._interpolated)},
         )
+
+    def gt_interpolated(self, i: int) -> bool:
+        """True when frame ``i``'s ground-truth pose was interpolated between two trajectory poses."""
+        self._check_index(i, str(self.image_dir))
+        return self._interpolated[i]
 
 
 def open_scenefun3d(root: str | Path, config: SceneFun3DConfig | None = None) -> SceneFun3DSequence:

@@ -20,6 +20,7 @@ from fslam.eval import (
     write_tum_trajectory,
 )
 from fslam.geom import Sim3, exp_se3
+from fslam.geom.trajectory import TrajectoryError
 
 
 def _trajectory(n: int, seed: int, t0_ns: int = 1_341_841_278_842_700_000) -> Trajectory:
@@ -108,14 +109,14 @@ def test_association_tolerance_offset_and_uniqueness() -> None:
 
 
 def test_no_association_and_non_finite_pose_raise() -> None:
-    """No pose pair within the tolerance, or a non-finite pose, raises AteError."""
+    """No pose pair within the tolerance raises AteError; a non-finite pose, TrajectoryError."""
     gt = _trajectory(10, 10)
     late = Trajectory.from_poses(gt.stamp_ns + 5_000_000_000, gt.T_world_cam)
     with pytest.raises(AteError, match=r"no estimated pose has a ground-truth stamp within 0.01 s"):
         compute_ate(late, gt)
     bad = gt.T_world_cam.copy()
     bad[3, 0, 3] = np.inf
-    with pytest.raises(AteError, match=r"pose 3 .* not finite"):
+    with pytest.raises(TrajectoryError, match=r"pose 3 .* not finite"):
         Trajectory.from_poses(gt.stamp_ns, bad)
 
 
@@ -133,7 +134,7 @@ def test_tum_round_trip(tmp_path: Path) -> None:
 
 
 def test_tum_reader_names_bad_lines(tmp_path: Path) -> None:
-    """Malformed, non-finite or non-unit lines raise AteError naming the file and line."""
+    """Malformed, non-finite or non-unit lines raise TrajectoryError naming the file and line."""
     cases = {
         "cols.txt": "1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 1\n",
         "nan.txt": "# header\n1.0 0 0 0 0 0 0 1\n2.0 nan 0 0 0 0 0 1\n",
@@ -144,9 +145,9 @@ def test_tum_reader_names_bad_lines(tmp_path: Path) -> None:
               "quat.txt": r"quat.txt:1: quaternion norm", "stamp.txt": r"stamp.txt:1: timestamp 'abc'"}  # fmt: skip
     for name, content in cases.items():
         (tmp_path / name).write_text(content)
-        with pytest.raises(AteError, match=expect[name]):
+        with pytest.raises(TrajectoryError, match=expect[name]):
             read_tum_trajectory(tmp_path / name)
-    with pytest.raises(AteError, match=r"missing.txt: cannot read"):
+    with pytest.raises(TrajectoryError, match=r"missing.txt: cannot read"):
         read_tum_trajectory(tmp_path / "missing.txt")
 
 

@@ -202,3 +202,40 @@ def test_bad_video_files(tmp_path: Path) -> None:
         SourceError, match=r"bad\.avi: (cannot open the video|the video holds no decodable frame)"
     ):
         open_video(bad)
+
+
+def test_log_groundtruth_by_frame_index(tmp_path: Path) -> None:
+    """An ICL-NUIM / Open3D .log gives frame k (the k-th image, before stride) the k-th block's pose."""
+    from tests.geom.test_trajectory import POSES, write_log
+
+    root = make_folder(tmp_path / "imgs", ("0", "1", "2", "3"))
+    log = write_log(tmp_path / "traj.log")
+    s = open_image_folder(root, ImageFolderConfig(groundtruth=str(log)))
+    for i in range(3):
+        np.testing.assert_array_equal(s.frame(i).T_world_cam_gt, POSES[i])
+    assert s.frame(3).T_world_cam_gt is None
+    strided = open_image_folder(root, ImageFolderConfig(groundtruth=str(log), stride=2))
+    np.testing.assert_array_equal(strided.frame(1).T_world_cam_gt, POSES[2])
+    as_txt = tmp_path / "traj.txt"
+    as_txt.write_text(log.read_text())
+    with pytest.raises(SourceError, match=r"traj\.txt:1: expected 8 values"):
+        open_image_folder(root, ImageFolderConfig(groundtruth=str(as_txt)))
+    explicit = open_image_folder(root, ImageFolderConfig(groundtruth=str(as_txt), groundtruth_format="log"))
+    np.testing.assert_array_equal(explicit.frame(1).T_world_cam_gt, POSES[1])
+
+
+def test_frames_carry_their_files_only_when_unchanged(tmp_path: Path) -> None:
+    """A frame carries its PNG / JPEG bytes when its pixels are the decoded file, not after a resize."""
+    root = make_folder(tmp_path / "imgs", ("0", "1"))
+    cv2.imwrite(str(root / "1.jpg"), cv2.imread(str(root / "1.png")))
+    (root / "1.png").unlink()
+    s = open_image_folder(root)
+    png, jpg = s.frame(0), s.frame(1)
+    assert png.rgb_file is not None and png.rgb_file.format == "png"
+    assert png.rgb_file.data == (root / "0.png").read_bytes()
+    assert jpg.rgb_file is not None and jpg.rgb_file.format == "jpeg"
+    np.testing.assert_array_equal(jpg.rgb, cv2.imread(str(root / "1.jpg"))[..., ::-1])
+    np.testing.assert_array_equal(jpg.rgb_file.decode_rgb(), jpg.rgb)
+    assert png.to_msg().rgb_file is png.rgb_file
+    resized = open_image_folder(root, ImageFolderConfig(resize=ResizeConfig(long_side=32)))
+    assert resized.frame(0).rgb_file is None

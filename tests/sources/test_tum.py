@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from fslam.errors import ConfigError
 from fslam.msgs import Frame
 from fslam.sources.errors import SourceError
 from fslam.sources.tum import TumCamera, TumConfig, open_tum
@@ -60,7 +61,7 @@ def test_reads_the_cabinet_sequence(data: Path) -> None:
     assert round(float(row[0]) * 1e4) * 100_000 == f.stamp_ns
     np.testing.assert_allclose(f.T_world_cam_gt[:3, 3], [float(v) for v in row[1:4]], atol=1e-12)
     gt = seq.groundtruth()
-    assert gt is not None and len(gt[0]) == 58
+    assert gt is not None and len(gt) == 58 and gt.stamp_ns.tolist() == seq.stamps_ns.tolist()
     msg = f.to_msg()
     assert isinstance(msg, Frame) and msg.frame == 30 and msg.depth_units_per_m == 5000.0
     assert (
@@ -110,7 +111,7 @@ def test_non_finite_pose_is_named(data: Path, tmp_path: Path) -> None:
     parts = lines[1].split()
     parts[2] = "nan"
     (root / "groundtruth.txt").write_text("\n".join([lines[0], " ".join(parts), lines[2]]) + "\n")
-    with pytest.raises(SourceError, match=r"groundtruth.txt:2: ground-truth pose is not finite"):
+    with pytest.raises(SourceError, match=r"groundtruth.txt:2: pose is not finite"):
         open_tum(root)
     parts[2], parts[-1] = "0.0", "5.0"
     (root / "groundtruth.txt").write_text("\n".join([lines[0], " ".join(parts), lines[2]]) + "\n")
@@ -158,3 +159,81 @@ def test_camera_is_chosen_by_name_or_config(data: Path, tmp_path: Path) -> None:
     np.testing.assert_array_equal(plain.frame(0).rgb, raw)
     with pytest.raises(SourceError, match="not a folder"):
         open_tum(tmp_path / "nope")
+
+
+def test_frames_carry_the_original_files(data: Path) -> None:
+    """fr3 frames carry their JPEG / 16-bit PNG bytes, and those decode to exactly the frame's pixels."""
+    f = open_tum(data).frame(3)
+    assert f.rgb_file is not None and f.rgb_file.format == "jpeg"
+    assert f.depth_file is not None and f.depth_file.format == "png"
+    assert f.rgb_file.data == f.rgb_path.read_bytes() and f.depth_file.data == f.depth_path.read_bytes()
+    np.testing.assert_array_equal(f.rgb, cv2.imread(str(f.rgb_path), cv2.IMREAD_COLOR)[..., ::-1])
+    np.testing.assert_array_equal(f.depth, cv2.imread(str(f.depth_path), cv2.IMREAD_UNCHANGED))
+    np.testing.assert_array_equal(f.rgb_file.decode_rgb(), f.rgb)
+    np.testing.assert_array_equal(f.depth_file.decode_depth(), f.depth)
+    msg = f.to_msg()
+    assert msg.rgb_file is f.rgb_file and msg.depth_file is f.depth_file
+
+
+def test_custom_intrinsics_key(data: Path, tmp_path: Path) -> None:
+    """source.tum.intrinsics replaces the published camera; with distortion the images are undistorted."""
+    root = _small_copy(data, tmp_path / "sequence")
+    seq = open_tum(root, TumConfig(intrinsics=(500.0, 501.0, 319.5, 239.5)))
+    cam = seq.camera
+    assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height) == (500.0, 501.0, 319.5, 239.5, 640, 480)
+    assert seq.camera_kind is None and seq.describe()["camera"] == "source.tum.intrinsics"
+    raw = cv2.imread(str(root / "rgb" / "0000_rgb_raw.jpg"))[..., ::-1]
+    f = seq.frame(0)
+    np.testing.assert_array_equal(f.rgb, raw)
+    assert f.camera == cam and f.rgb_file is not None
+    dist = open_tum(root, TumConfig(intrinsics=(500.0, 501.0, 319.5, 239.5, 0.2, -0.5, 0.0, 0.0)))
+    g = dist.frame(0)
+    assert not np.array_equal(g.rgb, raw) and g.rgb_file is None and g.depth_file is None
+    assert g.camera.fx == 500.0
+    with pytest.raises(ConfigError, match=r"'source.tum.intrinsics' has 3 values"):
+        TumConfig(intrinsics=(500.0, 501.0, 319.5))
+    with pytest.raises(ConfigError, match=r"source.tum.intrinsics\[0\] \(fx\)"):
+        TumConfig(intrinsics=(0.0, 501.0, 319.5, 239.5))
+    with pytest.raises(
+        ConfigError, match=r"'source.tum.intrinsics' and 'source.tum.calibration' are both set"
+    ):
+        TumConfig(intrinsics=(500.0, 501.0, 319.5, 239.5), calibration="c.yaml")
+
+
+def test_calibration_file(data: Path, tmp_path: Path) -> None:
+    """source.tum.calibration reads a calibration YAML; its size must be the images' size."""
+    root = _small_copy(data, tmp_path / "sequence")
+    calib = tmp_path / "cam.yaml"
+    calib.write_text("width: 640\nheight: 480\ncalibration: [520.0, 521.0, 320.0, 240.0]\n")
+    seq = open_tum(root, TumConfig(calibration=str(calib)))
+    cam = seq.frame(1).camera
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (520.0, 521.0, 320.0, 240.0)
+    assert seq.describe()["camera"] == str(calib)
+    small = tmp_path / "small.yaml"
+    small.write_text("width: 320\nheight: 240\ncalibration: [260.0, 260.0, 160.0, 120.0]\n")
+    with pytest.raises(
+        SourceError, match=r"frame 0: rgb image .* is 640×480, but the calibration is for 320×240"
+    ):
+        open_tum(root, TumConfig(calibration=str(small))).frame(0)
+    with pytest.raises(
+        SourceError, match=r"nope.yaml: calibration file not found \(source.tum.calibration\)"
+    ):
+        open_tum(root, TumConfig(calibration=str(tmp_path / "nope.yaml")))
+
+
+def test_log_groundtruth(data: Path, tmp_path: Path) -> None:
+    """source.tum.groundtruth names a .log; frame k of the association list gets the k-th block's pose."""
+    from tests.geom.test_trajectory import POSES, write_log
+
+    root = _small_copy(data, tmp_path / "fr3_cab")
+    write_log(root / "traj.log")
+    seq = open_tum(root, TumConfig(groundtruth="traj.log"))
+    for i in range(3):
+        np.testing.assert_array_equal(seq.frame(i).T_world_cam_gt, POSES[i])
+    assert seq.groundtruth_file == root / "traj.log"
+    strided = open_tum(root, TumConfig(groundtruth="traj.log", stride=2))
+    np.testing.assert_array_equal(strided.frame(1).T_world_cam_gt, POSES[2])
+    with pytest.raises(
+        SourceError, match=r"other.log: ground-truth file not found \(source.tum.groundtruth\)"
+    ):
+        open_tum(root, TumConfig(groundtruth="other.log"))
