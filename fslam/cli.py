@@ -385,6 +385,13 @@ def diff(
     no_metrics: Annotated[
         bool, typer.Option("--no-metrics", help="Skip the metric deltas (no evaluation of either run).")
     ] = False,
+    view_out: Annotated[
+        Path | None,
+        typer.Option(
+            "--view",
+            help="Also write an .rrd (must not exist) that highlights the differences (docs/inspect.md).",
+        ),
+    ] = None,
 ) -> None:
     """Compare two runs: channels, the graph, the first divergent decision, and metric deltas.
 
@@ -405,6 +412,8 @@ def diff(
       fslam diff run.mcap ablation.mcap --at-frame 120 --limit 50
 
       fslam diff seed0.mcap seed1.mcap --match geometry --match-dist 0.2 --json
+
+      fslam diff run.mcap ablation.mcap --view diff.rrd && rerun diff.rrd
     """
     from fslam.diff import GraphDiffConfig, MatchMode, diff_runs
     from fslam.diff.channels import DEFAULT_IGNORE
@@ -421,14 +430,22 @@ def diff(
             ) from None
         if limit < 0:
             raise DiffError(f"--limit {limit}: must be at least 0")
+        if view_out is not None and view_out.exists():
+            raise DiffError(f"--view {view_out}: exists; choose another output for the diff recording")
         graph_cfg = GraphDiffConfig(match=mode, match_dist_m=match_dist, tol_m=tol, at_frame=at_frame)
+        log_a, log_b = open_log(a), open_log(b)
         result = diff_runs(
-            open_log(a),
-            open_log(b),
+            log_a,
+            log_b,
             ignore=tuple(ignore) if ignore else DEFAULT_IGNORE,
             graph=graph_cfg,
             metrics=not no_metrics,
         )
+        viewed = None
+        if view_out is not None:
+            from fslam.viz.diff_view import write_diff_rrd
+
+            viewed = write_diff_rrd(result, log_a, log_b, view_out)
     except FslamError as exc:
         raise _fail(exc, code=2) from None
     if json_:
@@ -443,6 +460,12 @@ def diff(
                 out.print(part)
             else:  # never squash a table's numbers into ellipses: print it at its natural width
                 Console(file=out.file, width=needed, highlight=False, soft_wrap=True).print(part)
+    if viewed is not None:
+        msg = f"wrote {viewed.path} (open with `rerun {viewed.path}`)"
+        if json_:
+            err.print(msg)
+        else:
+            out.print(msg)
     raise typer.Exit(0 if result.identical else 1)
 
 

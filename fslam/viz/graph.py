@@ -7,6 +7,7 @@ into the displayed world; they are re-logged at every snapshot and at every pose
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -18,7 +19,15 @@ if TYPE_CHECKING:
     from fslam.msgs import GraphSnapshot
     from fslam.viz.trajectories import DisplayFrame
 
-__all__ = ["ROLE_CLASS", "ROLE_COLOR", "ROLE_NAME", "log_graph", "log_graph_legends", "placed_nodes"]
+__all__ = [
+    "ROLE_CLASS",
+    "ROLE_COLOR",
+    "ROLE_NAME",
+    "display_boxes",
+    "log_graph",
+    "log_graph_legends",
+    "placed_nodes",
+]
 
 ROLE_CLASS = {"O": 1, "C": 2, "U": 3}
 ROLE_COLOR = {"O": (70, 130, 230), "C": (240, 170, 40), "U": (230, 60, 60)}
@@ -55,12 +64,24 @@ def placed_nodes(
         hi.append(placed[0].max_xyz)
     if not nodes:
         return []
-    lo_a, hi_a = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    lo_d, hi_d = display_boxes(lo, hi, view)
+    return [(n, a, b) for n, a, b in zip(nodes, lo_d, hi_d, strict=True)]
+
+
+def display_boxes(lo: Sequence[Any], hi: Sequence[Any], view: DisplayFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Min / max corners (N×3 each) of estimated axis-aligned boxes mapped into the displayed world.
+
+    Like :meth:`fslam.graph.boxes.AABB.transformed`: the axis-aligned box of the 8 mapped corners.
+    """
+    lo_a, hi_a = (
+        np.asarray(lo, dtype=np.float64).reshape(-1, 3),
+        np.asarray(hi, dtype=np.float64).reshape(-1, 3),
+    )
     pick = np.array([[(c >> k) & 1 for k in range(3)] for c in range(8)], dtype=bool)  # 8×3
     corners = np.where(pick[None], hi_a[:, None, :], lo_a[:, None, :])  # N×8×3
     S = view.S_world_est
     mapped = S.scale * (corners @ S.R.T) + S.t
-    return [(n, a, b) for n, a, b in zip(nodes, mapped.min(axis=1), mapped.max(axis=1), strict=True)]
+    return mapped.min(axis=1), mapped.max(axis=1)
 
 
 def log_graph(

@@ -40,7 +40,7 @@ SKIPPED_OPTIONS = {
 #: Commands after the fslam command of an example that are not run: a pager and the rerun viewer.
 NOT_RUN_TAILS = {"less", "rerun"}
 #: Options whose value is a file or folder the example writes.
-OUTPUT_OPTIONS = {"-o", "--output", "--out", "--tum-out"}
+OUTPUT_OPTIONS = {"-o", "--output", "--out", "--tum-out", "--view"}
 #: Fixture logs that are overlays on run.mcap (which must then lie beside them).
 OVERLAYS = ("replay.mcap", "ablation.mcap", "b.mcap")
 RECORD_FRAMES = "3"
