@@ -14,10 +14,12 @@ would (pipeline.md §2.4):
    parent masks *bleeding* into an adjacent node of the same role (so a neighbouring drawer's box and
    mask also cover a handle: single-frame ambiguity), score noise, and an identity swap of units (a
    unit's detection carries the pixels of a nearby same-label unit of another parent);
-4. stage 1 prompts objects, carriers and standalone units (units with no allowed parent: light
-   switches, outlets, remote controls; role threshold, role-aware NMS), stage 2 the units of the
-   labels that survived; the merged detections then go through the reference's post-filters and
-   relation rules (:func:`~fslam.perceive.relations2d.postfilter`).
+4. the prompting itself is the reference's two-stage runtime that every segmenter shares
+   (:func:`~fslam.perceive.two_stage.run_two_stage`): stage 1 prompts objects, carriers and standalone
+   units (units with no allowed parent: light switches, outlets, remote controls; role threshold,
+   role-aware NMS), stage 2 the units of the labels that survived; the merged detections then go
+   through the reference's post-filters and relation rules (:func:`~fslam.perceive.relations2d.postfilter`).
+   This module only answers the prompts of each stage.
 
 The output :class:`SimDetections` holds the :class:`~fslam.msgs.DetectionSet` the mapper sees, and,
 separately, which ground-truth node each detection came from and every random event, so that rates can
@@ -37,22 +39,12 @@ from scipy import ndimage
 
 from fslam.config import check_range, setting
 from fslam.errors import ConfigError
-from fslam.msgs.base import CameraIntrinsics, Mask, Role
-from fslam.msgs.perceive import Detection, DetectionSet
-from fslam.perceive.relations2d import (
-    Det2D,
-    PromptSet,
-    Rules2DConfig,
-    mask_box,
-    postfilter,
-    relation_hints,
-    remote_hints,
-    role_aware_nms,
-    threshold_by_role,
-    touched_borders,
-)
+from fslam.msgs.base import CameraIntrinsics, Role
+from fslam.msgs.perceive import DetectionSet
+from fslam.perceive.relations2d import Det2D, PromptSet, Rules2DConfig, mask_box
 from fslam.perceive.sim_errors import SimPerceptionError
 from fslam.perceive.sim_tagger import SYNONYMS, canonical_tag, label_names, logistic, visible_areas
+from fslam.perceive.two_stage import RawDetection, run_two_stage
 
 if TYPE_CHECKING:
     from fslam.sources.synthetic.scene import Node
@@ -521,97 +513,36 @@ class SimSegmenter:
         scale = camera.width / cfg.noise_ref_width_px
         views, answers = self._views(ctx, camera, T_world_cam, prompts, rng)
 
-        # stage 1: objects, carriers and parentless (standalone) units
-        stage1_prompts = [(lab, role) for lab, role in prompts.prompts if prompts.stage(lab) == 1]
-        cands1 = self._run_stage(ctx, camera, prompts, stage1_prompts, answers, views, 1, scale, rng)
-        dets1 = [c.det for c in cands1]
-        keep_thr, _ = threshold_by_role(dets1, cfg.rules)
-        sub = [dets1[i] for i in keep_thr]
-        keep_nms, nms_drops = role_aware_nms(sub, cfg.rules)
-        fate1 = {i: "threshold" for i in range(len(cands1))}
-        for k in keep_thr:
-            fate1[k] = "kept"
-        for d in nms_drops:
-            fate1[keep_thr[d.index]] = "nms"
-        survivors1 = [keep_thr[i] for i in keep_nms]
-        alive = {cands1[i].det.label for i in survivors1}
+        cands: list[_Cand] = []
 
-        # stage 2: units of the surviving labels
-        stage2_prompts = [
-            (lab, role)
-            for lab, role in prompts.prompts
-            if prompts.stage(lab) == 2 and prompts.triggers(lab) & alive
-        ]
-        run = {lab for lab, _ in (*stage1_prompts, *stage2_prompts)}
-        views = [replace(v, prompt_run=False) if v.prompt not in run else v for v in views]
-        cands2 = self._run_stage(ctx, camera, prompts, stage2_prompts, answers, views, 2, scale, rng)
-        dets2 = [c.det for c in cands2]
-        keep2, _ = threshold_by_role(dets2, cfg.rules)
-        fate2 = {i: "threshold" for i in range(len(cands2))}
-        for k in keep2:
-            fate2[k] = "kept"
+        def detect(stage: int, stage_prompts: Sequence[tuple[str, Role]]) -> list[RawDetection]:
+            found = self._run_stage(ctx, camera, prompts, stage_prompts, answers, views, stage, scale, rng)
+            cands.extend(found)
+            return [RawDetection(c.det, c.raw_label) for c in found]
 
-        # merge, post-filters and relations
-        merged = [cands1[i] for i in survivors1] + [cands2[i] for i in keep2]
-        mdets = [c.det for c in merged]
-        result = postfilter(mdets, prompts, camera.width, camera.height, cfg.rules)
-        index_map = {old: new for new, old in enumerate(result.keep)}
-        merged_fate = {i: "kept" for i in range(len(merged))}
-        for d in result.drops:
-            merged_fate[d.index] = d.rule
-        pos1 = {id(cands1[i]): j for j, i in enumerate(survivors1)}
-        pos2 = {id(cands2[i]): len(survivors1) + j for j, i in enumerate(keep2)}
-
-        def finish(c: _Cand, fate: str) -> CandidateTruth:
-            mi = pos1.get(id(c), pos2.get(id(c)))
-            if mi is not None:
-                fate = merged_fate[mi]
-            det_id = index_map.get(mi, -1) if mi is not None and fate == "kept" else -1
-            return replace(c.truth, fate=fate, det_id=det_id)
-
-        candidates = [finish(c, fate1[i]) for i, c in enumerate(cands1)]
-        candidates += [finish(c, fate2[i]) for i, c in enumerate(cands2)]
-
-        detections = []
-        truth: list[CandidateTruth] = []
-        for new, old in enumerate(result.keep):
-            c = merged[old]
-            d = c.det
-            assert d.mask is not None
-            detections.append(
-                Detection(
-                    det_id=new,
-                    label=d.label,
-                    raw_label=c.raw_label,
-                    role=d.role,
-                    score=d.score,
-                    box_xyxy=d.box_xyxy,
-                    mask=Mask.from_bool(d.mask),
-                    touches_border=touched_borders(
-                        d.box_xyxy, camera.width, camera.height, cfg.rules.border_no_link_px
-                    )
-                    > 0,
-                    prompt_stage=c.truth.stage,
-                )
-            )
-            truth.append(next(t for t in candidates if t.det_id == new))
-        ds = DetectionSet(
+        result = run_two_stage(
+            prompts,
+            detect,
+            width=camera.width,
+            height=camera.height,
+            rules=cfg.rules,
             frame=frame,
             stamp_ns=stamp_ns,
-            image_width=camera.width,
-            image_height=camera.height,
-            scene_type=prompts.scene_type,
-            detections=tuple(detections),
-            relations=relation_hints(result.edges, index_map, mdets, prompts),
-            remote=remote_hints(result.remote, index_map),
         )
+        run = set(result.prompts_run)
+        marked = tuple(replace(v, prompt_run=False) if v.prompt not in run else v for v in views)
+        candidates = [
+            replace(c.truth, fate=fate, det_id=det_id)
+            for c, fate, det_id in zip(cands, result.fates, result.det_ids, strict=True)
+        ]
+        truth = [candidates[i] for i in result.sources]
         return SimDetections(
-            detections=ds,
+            detections=result.detections,
             source_node=tuple(t.pixel_node for t in truth),
             truth=tuple(truth),
             candidates=tuple(candidates),
-            views=tuple(views),
-            prompts_run=tuple(lab for lab, _ in stage1_prompts) + tuple(lab for lab, _ in stage2_prompts),
+            views=marked,
+            prompts_run=result.prompts_run,
         )
 
     # ---------------------------------------------------------------------------------------------
