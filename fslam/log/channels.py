@@ -29,6 +29,7 @@ from fslam import msgs
 from fslam.geom.quat import quat_xyzw_from_R
 from fslam.log.errors import IncompleteMessageError, LogError
 from fslam.msgs import CameraIntrinsics, Frame
+from fslam.msgs.sensor import EncodedImage, ImageEncoding
 
 __all__ = [
     "ChannelDef",
@@ -65,10 +66,14 @@ _LANE_WEIGHT = {Lane.SMALL: 0, Lane.MID: 1, Lane.BULK: 2}
 
 
 class ImageFormat(enum.StrEnum):
-    """How RGB images are stored on ``/sensor/rgb``."""
+    """How RGB images are stored on ``/sensor/rgb`` when the frames do not carry their source files."""
 
     PNG = "png"  # foxglove.CompressedImage, lossless
     RAW = "raw"  # foxglove.RawImage rgb8
+
+
+#: ``fslam.image_format`` / ``fslam.depth_format`` of a channel that stores the source's own image files.
+SOURCE_FILES = "source"
 
 
 @dataclass(frozen=True)
@@ -213,10 +218,23 @@ class FrameCodec:
     depth scale in the channel metadata), ``/sensor/camera_info`` (CameraCalibration), and, when the
     source knows it, ``/gt/pose`` (exact 4×4, fslam schema) with its ``/gt/T_world_cam`` view
     (FrameTransform world → camera_gt).
+
+    With ``rgb_files`` (``depth_files``), decided by the first frame: ``/sensor/rgb`` (``/sensor/depth``)
+    is a CompressedImage channel holding each frame's source file as read (``format`` "jpeg" or "png";
+    16-bit PNG for depth), which is lossless with respect to the source; a frame without its file is
+    stored as a lossless PNG of its pixels there. Either way the pixels are decoded by
+    :class:`fslam.msgs.sensor.EncodedImage`, the decoder the sources use.
     """
 
     def __init__(
-        self, topic: str, *, depth_units_per_m: float, image_format: ImageFormat, stage: str = "source"
+        self,
+        topic: str,
+        *,
+        depth_units_per_m: float,
+        image_format: ImageFormat,
+        stage: str = "source",
+        rgb_files: bool = False,
+        depth_files: bool = False,
     ) -> None:
         if topic != "/sensor":
             raise LogError(f"the frame codec writes under /sensor, not {topic!r}")
@@ -224,6 +242,8 @@ class FrameCodec:
         self.message_type = Frame
         self.depth_units_per_m = float(depth_units_per_m)
         self.image_format = image_format
+        self.rgb_files = rgb_files
+        self.depth_files = depth_files
         self._stage = stage
         self._gt_codec = msgs.codec_for(GtPose)
         self._gt_view = _PoseView("/gt/T_world_cam", "world", "camera_gt", stage)
@@ -240,21 +260,28 @@ class FrameCodec:
         return meta
 
     def channels(self) -> list[ChannelDef]:
-        image_cls = CompressedImage if self.image_format is ImageFormat.PNG else RawImage
+        image_cls = CompressedImage if self.rgb_files or self.image_format is ImageFormat.PNG else RawImage
+        depth_cls = CompressedImage if self.depth_files else RawImage
+        depth_meta = {"fslam.depth_units_per_m": json.dumps(self.depth_units_per_m)}
+        if self.depth_files:
+            depth_meta["fslam.depth_format"] = SOURCE_FILES
         return [
             ChannelDef(
                 "/sensor/rgb",
                 image_cls.DESCRIPTOR.full_name,
                 build_file_descriptor_set(image_cls).SerializeToString(),
                 Lane.BULK,
-                self._meta("rgb", **{"fslam.image_format": self.image_format.value}),
+                self._meta(
+                    "rgb",
+                    **{"fslam.image_format": SOURCE_FILES if self.rgb_files else self.image_format.value},
+                ),
             ),
             ChannelDef(
                 "/sensor/depth",
-                "foxglove.RawImage",
-                build_file_descriptor_set(RawImage).SerializeToString(),
+                depth_cls.DESCRIPTOR.full_name,
+                build_file_descriptor_set(depth_cls).SerializeToString(),
                 Lane.BULK,
-                self._meta("depth", **{"fslam.depth_units_per_m": json.dumps(self.depth_units_per_m)}),
+                self._meta("depth", **depth_meta),
             ),
             ChannelDef(
                 "/sensor/camera_info",
@@ -282,7 +309,9 @@ class FrameCodec:
             raise LogError(f"frame {msg.frame}: rgb must be H×W×3 uint8, got {rgb.dtype} {rgb.shape}")
         h, w = rgb.shape[:2]
         out: list[tuple[str, bytes]] = []
-        if self.image_format is ImageFormat.PNG:
+        if self.rgb_files and msg.rgb_file is not None:
+            img = CompressedImage(frame_id="camera", format=msg.rgb_file.format.value, data=msg.rgb_file.data)
+        elif self.rgb_files or self.image_format is ImageFormat.PNG:
             ok, png = cv2.imencode(
                 ".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1]
             )
@@ -304,14 +333,18 @@ class FrameCodec:
                     f"frame {msg.frame}: depth scale {msg.depth_units_per_m} differs from the channel's "
                     f"{self.depth_units_per_m} units/m"
                 )
-            dimg = RawImage(
-                frame_id="camera",
-                width=w,
-                height=h,
-                encoding="16UC1",
-                step=2 * w,
-                data=np.ascontiguousarray(d, dtype="<u2").tobytes(),
-            )
+            dimg: CompressedImage | RawImage
+            if self.depth_files:
+                dimg = CompressedImage(frame_id="camera", format="png", data=_depth_png(msg))
+            else:
+                dimg = RawImage(
+                    frame_id="camera",
+                    width=w,
+                    height=h,
+                    encoding="16UC1",
+                    step=2 * w,
+                    data=np.ascontiguousarray(d, dtype="<u2").tobytes(),
+                )
             _stamp(dimg.timestamp, msg.stamp_ns)
             out.append(("/sensor/depth", dimg.SerializeToString(deterministic=True)))
         cam = msg.camera
@@ -335,17 +368,26 @@ class FrameCodec:
             missing = [t for t in ("/sensor/rgb", "/sensor/camera_info") if t not in parts]
             raise IncompleteMessageError(f"frame {frame}: missing {', '.join(missing)}")
         raw = parts["/sensor/rgb"]
-        if self.image_format is ImageFormat.PNG:
-            img = CompressedImage.FromString(raw)
-            bgr = cv2.imdecode(np.frombuffer(img.data, dtype=np.uint8), cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise LogError(f"frame {frame}: /sensor/rgb holds an undecodable {img.format!r} image")
-            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        rgb_file = None
+        if self.rgb_files or self.image_format is ImageFormat.PNG:
+            encoded = _encoded(CompressedImage.FromString(raw), frame, "/sensor/rgb")
+            rgb = encoded.decode_rgb()
+            if rgb is None:
+                raise LogError(
+                    f"frame {frame}: /sensor/rgb holds an undecodable {encoded.format.value!r} image"
+                )
+            rgb_file = encoded if self.rgb_files else None
         else:
             rimg = RawImage.FromString(raw)
             rgb = np.frombuffer(rimg.data, dtype=np.uint8).reshape(rimg.height, rimg.width, 3)
         depth = None
-        if "/sensor/depth" in parts:
+        depth_file = None
+        if "/sensor/depth" in parts and self.depth_files:
+            depth_file = _encoded(CompressedImage.FromString(parts["/sensor/depth"]), frame, "/sensor/depth")
+            depth = depth_file.decode_depth()
+            if depth is None or depth.ndim != 2 or depth.dtype != np.uint16:
+                raise LogError(f"frame {frame}: /sensor/depth holds no single-channel 16-bit PNG")
+        elif "/sensor/depth" in parts:
             dimg = RawImage.FromString(parts["/sensor/depth"])
             if dimg.encoding != "16UC1":
                 raise LogError(f"frame {frame}: /sensor/depth encoding {dimg.encoding!r}, expected 16UC1")
@@ -355,7 +397,25 @@ class FrameCodec:
         gt = None
         if "/gt/pose" in parts:
             gt = self._gt_codec.decode(parts["/gt/pose"]).T_world_cam
-        return Frame(frame, stamp_ns, rgb, depth, self.depth_units_per_m, camera, gt)
+        return Frame(frame, stamp_ns, rgb, depth, self.depth_units_per_m, camera, gt, rgb_file, depth_file)
+
+
+def _encoded(img: CompressedImage, frame: int, topic: str) -> EncodedImage:
+    try:
+        encoding = ImageEncoding(img.format)
+    except ValueError:
+        raise LogError(f"frame {frame}: {topic} holds a {img.format!r} image, expected png or jpeg") from None
+    return EncodedImage(encoding, img.data)
+
+
+def _depth_png(msg: Frame) -> bytes:
+    """The depth PNG of a frame: its source file, or a lossless 16-bit PNG of its pixels."""
+    if msg.depth_file is not None:
+        return msg.depth_file.data
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(msg.depth), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise LogError(f"frame {msg.frame}: depth PNG encoding failed")
+    return png.tobytes()
 
 
 def codec_for_topic(
@@ -366,6 +426,8 @@ def codec_for_topic(
     channel_metadata: Mapping[str, Mapping[str, str]] | None = None,
     depth_units_per_m: float = 1000.0,
     image_format: ImageFormat = ImageFormat.PNG,
+    rgb_files: bool = False,
+    depth_files: bool = False,
 ) -> Codec:
     """The codec for a logical topic.
 
@@ -376,14 +438,26 @@ def codec_for_topic(
         channel_metadata: When reading, the metadata of the physical channels by topic (restores the
             depth scale and image format the writer used).
         depth_units_per_m: Depth scale of frames (writing).
-        image_format: RGB storage (writing).
+        image_format: RGB storage of frames without their source file (writing).
+        rgb_files: Store the frames' source image files on ``/sensor/rgb`` (writing; see :class:`FrameCodec`).
+        depth_files: Likewise for ``/sensor/depth``.
     """
     if message_type is Frame:
         if channel_metadata is not None:
             rgb_meta = channel_metadata.get("/sensor/rgb", {})
             depth_meta = channel_metadata.get("/sensor/depth", {})
-            image_format = ImageFormat(rgb_meta.get("fslam.image_format", image_format.value))
+            stored = rgb_meta.get("fslam.image_format", image_format.value)
+            rgb_files = stored == SOURCE_FILES
+            image_format = ImageFormat.PNG if rgb_files else ImageFormat(stored)
+            depth_files = depth_meta.get("fslam.depth_format") == SOURCE_FILES
             if "fslam.depth_units_per_m" in depth_meta:
                 depth_units_per_m = float(json.loads(depth_meta["fslam.depth_units_per_m"]))
-        return FrameCodec(topic, depth_units_per_m=depth_units_per_m, image_format=image_format, stage=stage)
+        return FrameCodec(
+            topic,
+            depth_units_per_m=depth_units_per_m,
+            image_format=image_format,
+            stage=stage,
+            rgb_files=rgb_files,
+            depth_files=depth_files,
+        )
     return ProtoCodec(topic, message_type, stage=stage)

@@ -444,6 +444,9 @@ class LogWriter:
                 stage=stage,
                 depth_units_per_m=depth_scale,
                 image_format=self.config.image_format,
+                # the first frame decides: a dataset source's frames carry their image files
+                rgb_files=isinstance(msg, Frame) and msg.rgb_file is not None,
+                depth_files=isinstance(msg, Frame) and msg.depth_file is not None,
             )
             for ch in codec.channels():
                 self._channel_ids[ch.topic] = self._file.register(ch)
