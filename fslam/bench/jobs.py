@@ -135,6 +135,7 @@ def _write_json(path: Path, data: Any) -> None:
 def _record_job(task: dict[str, Any]) -> dict[str, Any]:
     """Record one sequence into the cache (worker side)."""
     from fslam.pipeline import record
+    from fslam.pipeline.runner import RunStatus
 
     t0 = time.perf_counter()
     final = Path(task["path"])
@@ -149,7 +150,7 @@ def _record_job(task: dict[str, Any]) -> dict[str, Any]:
             sets=task["sets"],
             out=tmp,
         )
-        if result.status != "complete":
+        if result.status is not RunStatus.COMPLETE:
             raise BenchError(f"recording {result.status} after {result.frames} frames")
         os.replace(tmp, final)
         meta = {
@@ -180,6 +181,7 @@ def _variant_job(task: dict[str, Any]) -> dict[str, Any]:
     """Replay (when the variant replays and the replay is not cached) and evaluate one run (worker side)."""
     from fslam.pipeline import load_recipe, replay
     from fslam.pipeline.config import find_recipe
+    from fslam.pipeline.runner import RunStatus
 
     t0 = time.perf_counter()
     step = "replay"
@@ -198,7 +200,7 @@ def _variant_job(task: dict[str, Any]) -> dict[str, Any]:
                     sets=list(v.sets),
                     from_stage=v.from_stage or None,
                 )
-                if result.status != "complete":
+                if result.status is not RunStatus.COMPLETE:
                     raise BenchError(f"replay {result.status} after {result.frames} frames")
                 os.replace(tmp, log_path)
             finally:

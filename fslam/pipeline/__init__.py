@@ -22,7 +22,7 @@ from fslam.pipeline.registry import (
     register_source,
     source_names,
 )
-from fslam.pipeline.runner import RunResult, derive_seed, record, replay, stage_topics
+from fslam.pipeline.runner import RunResult, RunStatus, derive_seed, record, replay, stage_topics
 from fslam.pipeline.stage import (
     PipelineSpec,
     Source,
@@ -46,6 +46,7 @@ __all__ = [
     "Recipe",
     "RunResult",
     "RunSection",
+    "RunStatus",
     "Source",
     "SourceEnv",
     "SourceSpec",

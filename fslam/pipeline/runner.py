@@ -17,6 +17,7 @@ recomputed stages' ``finish`` as ``ctx.inputs``.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import os
 import time
 import zlib
@@ -47,14 +48,41 @@ from fslam.pipeline.cassette import Cassette, CassetteMode
 from fslam.pipeline.config import Recipe, default_config, resolve_config, run_config_type
 from fslam.pipeline.errors import PipelineError, StageError
 from fslam.pipeline.registry import get_pipeline, get_source
-from fslam.pipeline.stage import PipelineSpec, SourceEnv, SourceSpec, Stage, StageContext, StageEnv, StageSpec
+from fslam.pipeline.stage import (
+    ClosingSource,
+    CountedSource,
+    PipelineSpec,
+    ScheduledFeedback,
+    SourceEnv,
+    SourceSpec,
+    Stage,
+    StageContext,
+    StageEnv,
+    StageSpec,
+    StoppingSource,
+)
 
-__all__ = ["RunResult", "derive_seed", "record", "replay", "resolve_record_config", "stage_topics"]
+__all__ = [
+    "RunResult",
+    "RunStatus",
+    "derive_seed",
+    "record",
+    "replay",
+    "resolve_record_config",
+    "stage_topics",
+]
 
 FRAME_TOPIC = "/source/frame"
 SENSOR_TOPIC = "/sensor"
 
 Progress = Callable[[int, int | None], None]
+
+
+class RunStatus(enum.StrEnum):
+    """How a record or replay ended (also the ``status`` of the log's ``fslam.end`` record)."""
+
+    COMPLETE = "complete"
+    STOPPED = "stopped"  # interrupted (Ctrl-C, or a live source that stopped early); the log is complete
 
 
 @dataclass(frozen=True)
@@ -64,14 +92,15 @@ class RunResult:
     Attributes:
         path: The log written.
         frames: Frames processed.
-        status: ``complete`` or ``stopped`` (interrupted; the log is still complete).
+        status: :attr:`RunStatus.COMPLETE` or :attr:`RunStatus.STOPPED` (interrupted; the log is still
+            complete).
         stages: Stages and their modes.
         stage_wall_s: Wall-clock seconds spent in each stage's ``step``.
     """
 
     path: Path
     frames: int
-    status: str
+    status: RunStatus
     stages: tuple[StageRun, ...]
     stage_wall_s: Mapping[str, float] = field(default_factory=dict)
 
@@ -127,7 +156,13 @@ class _Engine:
         self.rngs: list[np.random.Generator] = []
         for spec in self.specs:
             stage_seed = derive_seed(seed, spec.name)
-            self.stages.append(spec.factory(getattr(cfg, spec.name), StageEnv(seed=stage_seed, live=live)))
+            stage = spec.factory(getattr(cfg, spec.name), StageEnv(seed=stage_seed, live=live))
+            if not isinstance(stage, Stage):
+                raise StageError(
+                    f"stage '{spec.name}': {type(stage).__name__} does not implement the Stage protocol (step, "
+                    "finish); derive it from fslam.pipeline.Stage to inherit the default finish"
+                )
+            self.stages.append(stage)
             self.rngs.append(np.random.default_rng(stage_seed))
         consumers: dict[str, list[str]] = {}
         for spec in pipeline.stages:
@@ -155,10 +190,7 @@ class _Engine:
         """
         delivered = self._pending_at_end(frame_count)
         for spec, stage, rng in zip(self.specs, self.stages, self.rngs, strict=True):
-            fn = getattr(stage, "finish", None)
-            if fn is None:
-                continue
-            self._run(spec, fn, rng, frame_count, stamp_ns, available, delivered, end_of_run=True)
+            self._run(spec, stage.finish, rng, frame_count, stamp_ns, available, delivered, end_of_run=True)
 
     def _pending_at_end(self, frame_count: int) -> dict[str, Any]:
         """Feedback that applies at or after the end, one per topic: the greatest apply frame wins.
@@ -176,7 +208,7 @@ class _Engine:
     def _run(
         self,
         spec: StageSpec,
-        fn: Callable[[StageContext], Mapping[str, Any]],
+        fn: Callable[[StageContext], Mapping[str, Any] | None],
         rng: np.random.Generator,
         frame: int,
         stamp_ns: int,
@@ -185,7 +217,10 @@ class _Engine:
         *,
         end_of_run: bool = False,
     ) -> None:
-        """Call ``step`` or ``finish`` of one stage, check its outputs, and write them."""
+        """Call ``step`` or ``finish`` of one stage, check its outputs, and write them.
+
+        A ``finish`` that returns None (the default: no end-of-run step) writes nothing.
+        """
         writer = self.writer
         if writer is None:
             raise PipelineError("the engine has no log writer")
@@ -195,8 +230,12 @@ class _Engine:
         t0 = time.perf_counter_ns()
         out = fn(ctx)
         dt = time.perf_counter_ns() - t0
-        self.wall_ns[spec.name] += dt
         where = f"stage '{spec.name}', frame {frame}" + (" (end of run)" if end_of_run else "")
+        if out is None:
+            if not end_of_run:
+                raise StageError(f"{where}: step returned None, not a mapping of output messages")
+            return
+        self.wall_ns[spec.name] += dt
         for topic, msg in out.items():
             want = spec.outputs.get(topic)
             if want is None:
@@ -214,7 +253,7 @@ class _Engine:
             writer.write(topic, msg, stage=spec.name)
             available[topic] = msg
             if topic in self.feedback_topics:
-                at = int(getattr(msg, "apply_at_frame", frame + 1))
+                at = int(msg.apply_at_frame) if isinstance(msg, ScheduledFeedback) else frame + 1
                 if at <= frame:
                     raise StageError(f"{where}: {topic} applies at frame {at}, which is not in the future")
                 self.pending.setdefault(at, {})[topic] = msg
@@ -295,13 +334,12 @@ def record(
         _check_depth(pipeline, cfg, source_name, info.source)
         engine = _Engine(pipeline, cfg, pipeline.stages, cassette, None, live=True)
     except BaseException:
-        close = getattr(source, "close", None)
-        if close is not None:
-            close()
+        if isinstance(source, ClosingSource):
+            source.close()
         raise
     writer = LogWriter(out, info, cfg.log)
     engine.writer = writer
-    status = "complete"
+    status = RunStatus.COMPLETE
     n = 0
     end: dict[str, str] = {}
     try:
@@ -344,17 +382,16 @@ def record(
             engine.finish(n, last_stamp, {})
             end[END_FINISH_FRAME] = str(n)
     except KeyboardInterrupt:
-        status = "stopped"
+        status = RunStatus.STOPPED
     except BaseException as exc:
         writer.close({"frames": str(n), "status": f"error: {exc}"})
         raise
     finally:
-        close = getattr(source, "close", None)
-        if close is not None:
-            close()
-    if getattr(source, "stop_reason", ""):
-        status = "stopped"  # a live source ended on Ctrl-C after its last complete frame
-    writer.close({"frames": str(n), "status": status, **end})
+        if isinstance(source, ClosingSource):
+            source.close()
+    if isinstance(source, StoppingSource) and source.stop_reason:
+        status = RunStatus.STOPPED  # a live source ended on Ctrl-C after its last complete frame
+    writer.close({"frames": str(n), "status": status.value, **end})
     wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(Path(out), n, status, stages, wall)
 
@@ -379,8 +416,7 @@ def _check_depth(pipeline: PipelineSpec, cfg: Any, source_name: str, described: 
 
 
 def _total(source: Any, max_frames: int) -> int | None:
-    n = getattr(source, "num_frames", None)
-    total = n() if callable(n) else None
+    total = source.num_frames() if isinstance(source, CountedSource) else None
     if max_frames:
         return max_frames if total is None else min(total, max_frames)
     return total
@@ -498,7 +534,7 @@ def replay(
     writer = LogWriter(out_path, run_info, cfg.log)
     engine.writer = writer
     n = 0
-    status = "complete"
+    status = RunStatus.COMPLETE
     end: dict[str, str] = {}
     done: list[int] = []
     passed: list[int] = []  # frames skipped so far for damage
@@ -543,7 +579,7 @@ def replay(
             engine.finish(total if skip_damaged and total is not None else n, last_stamp, finish_inputs)
             end[END_FINISH_FRAME] = str(total if skip_damaged and total is not None else n)
     except KeyboardInterrupt:
-        status = "stopped"
+        status = RunStatus.STOPPED
     except DamagedChunkError as exc:
         writer.close({"frames": str(n), "status": f"error: {exc}"})
         out_path.unlink(missing_ok=True)  # our own partial output: leave -o free for a rerun
@@ -561,7 +597,7 @@ def replay(
     except BaseException as exc:
         writer.close({"frames": str(n), "status": f"error: {exc}"})
         raise
-    writer.close({"frames": str(len(done)) if skip_damaged else str(n), "status": status, **end})
+    writer.close({"frames": str(len(done)) if skip_damaged else str(n), "status": status.value, **end})
     wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(out_path, n, status, stages, wall)
 

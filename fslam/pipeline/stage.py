@@ -4,15 +4,17 @@ A stage is a small object with explicit state and a ``step`` that maps this fram
 output messages. It reads no clock and no global state; its only randomness is the generator the
 runner seeds for it from the config, and its only external calls go through the cassette.
 
-A stage may also implement ``finish``, the end-of-run step (a pseudo-frame after the last frame; see
-:class:`Stage`).
+A stage may also override ``finish``, the end-of-run step (a pseudo-frame after the last frame; see
+:class:`Stage`). A source's optional capabilities (a frame count, ``close``, a ``stop_reason``) are declared
+as the protocols :class:`CountedSource`, :class:`ClosingSource` and :class:`StoppingSource`: sources live
+in ``fslam.sources``, which does not import the pipeline and so cannot derive from a base class here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -20,8 +22,11 @@ from fslam.msgs import Frame
 from fslam.pipeline.cassette import Cassette, CassetteResponse
 
 __all__ = [
+    "ClosingSource",
+    "CountedSource",
     "FinishingStage",
     "PipelineSpec",
+    "ScheduledFeedback",
     "Source",
     "SourceEnv",
     "SourceSpec",
@@ -29,6 +34,7 @@ __all__ = [
     "StageContext",
     "StageEnv",
     "StageSpec",
+    "StoppingSource",
 ]
 
 
@@ -69,16 +75,15 @@ class StageContext:
         self._cassette.add_secret(value)
 
 
+@runtime_checkable
 class Stage(Protocol):
     """A pipeline stage.
 
-    Besides ``step``, a stage may implement the optional end-of-run step
+    A stage class derives from :class:`Stage` (and so inherits the defaults of the optional methods) or
+    implements every method below; the runner checks that when it builds the stage and then calls them
+    directly.
 
-    .. code-block:: python
-
-        def finish(self, ctx: StageContext) -> Mapping[str, Any]: ...
-
-    (the runner looks it up with ``getattr``; see :class:`FinishingStage`). After the last frame,
+    Besides ``step``, a stage may override the end-of-run step ``finish``. After the last frame,
     ``record`` and ``replay`` call ``finish`` on every recomputed stage in pipeline order, as a
     pseudo-frame: ``ctx.frame`` is the number of frames and ``ctx.stamp_ns`` the last frame's stamp.
     Its outputs carry that frame and stamp, are checked like per-frame outputs, go to the stage's
@@ -92,9 +97,18 @@ class Stage(Protocol):
         """Process one frame; return output messages by logical topic (a subset of the declared ones)."""
         ...
 
+    def finish(self, ctx: StageContext) -> Mapping[str, Any] | None:
+        """The end-of-run step: output messages by logical topic, like ``step``.
+
+        The default returns None: the stage has no end-of-run step, and nothing (no outputs, no
+        cassette or timing record) is written for it at the pseudo-frame. An override that returns an
+        empty mapping still gets its cassette and timing records.
+        """
+        return None
+
 
 class FinishingStage(Stage, Protocol):
-    """A stage with the optional end-of-run step (for type checking stage implementations)."""
+    """A stage with an end-of-run step (for type checking stage implementations)."""
 
     def finish(self, ctx: StageContext) -> Mapping[str, Any]:
         """Run once after the last frame; return output messages by logical topic, like ``step``."""
@@ -157,6 +171,38 @@ class Source(Protocol):
     def attachments(self) -> list[tuple[str, str, bytes]]:
         """Ground truth and other files to attach to the log: ``(name, media type, data)``."""
         ...
+
+
+@runtime_checkable
+class CountedSource(Protocol):
+    """A source that knows how many frames it has (for progress)."""
+
+    def num_frames(self) -> int | None:
+        """Frames the source will yield, or None when it does not know (a live camera)."""
+        ...
+
+
+@runtime_checkable
+class ClosingSource(Protocol):
+    """A source holding resources (a capture device, a video file) that ``close`` releases."""
+
+    def close(self) -> None:
+        """Release the source's resources; the runner calls it once, after the last frame or a failure."""
+        ...
+
+
+@runtime_checkable
+class StoppingSource(Protocol):
+    """A source that may end early (Ctrl-C on a camera) and says so: a non-empty reason marks the run stopped."""
+
+    stop_reason: str | None
+
+
+@runtime_checkable
+class ScheduledFeedback(Protocol):
+    """A feedback message that names the frame it applies at (default: the frame after it was produced)."""
+
+    apply_at_frame: int
 
 
 @dataclass(frozen=True)

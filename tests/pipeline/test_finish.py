@@ -21,6 +21,7 @@ from fslam.log.repair import repair_log
 from fslam.pipeline import (
     PipelineError,
     PipelineSpec,
+    Stage,
     StageContext,
     StageEnv,
     StageError,
@@ -225,7 +226,7 @@ def _update(ctx: StageContext, at: int) -> msgs.PoseUpdate:
     )
 
 
-class Early:
+class Early(Stage):
     def __init__(self, cfg: EarlyConfig, env: StageEnv) -> None:
         self.cfg = cfg
         self.got: list[int] = []
@@ -243,7 +244,7 @@ class Early:
         return {"/early/got": msgs.Tags(frame, ctx.stamp_ns, labels, (float(upd.frame),), "early")}
 
 
-class Late:
+class Late(Stage):
     def __init__(self, cfg: LateConfig, env: StageEnv) -> None:
         self.schedule = dict(tuple(int(v) for v in p.split(":")) for p in cfg.schedule.split(","))
 

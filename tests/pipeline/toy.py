@@ -23,7 +23,7 @@ import numpy as np
 
 from fslam import msgs
 from fslam.config import setting
-from fslam.pipeline import PipelineSpec, StageContext, StageEnv, StageSpec
+from fslam.pipeline import PipelineSpec, Stage, StageContext, StageEnv, StageSpec
 
 PIPELINE_PATH = "tests.pipeline.toy:PIPELINE"
 _NO_LOOPS = np.zeros((0, 2), dtype=np.int64)
@@ -59,7 +59,7 @@ def oracle(request: Mapping[str, Any]) -> bytes:
     return hashlib.sha256(json.dumps(request, sort_keys=True).encode()).hexdigest()[:8].encode()
 
 
-class Alpha:
+class Alpha(Stage):
     def __init__(self, cfg: AlphaConfig, env: StageEnv) -> None:
         self.cfg = cfg
         self.offset = np.zeros(3)
@@ -103,7 +103,7 @@ class Alpha:
         return {"/alpha/final": tags}
 
 
-class Beta:
+class Beta(Stage):
     def __init__(self, cfg: BetaConfig, env: StageEnv) -> None:
         self.cfg = cfg
         self.prev: np.ndarray | None = None
@@ -128,7 +128,7 @@ class Beta:
         return {"/beta/final": tags}
 
 
-class Gamma:
+class Gamma(Stage):
     def __init__(self, cfg: GammaConfig, env: StageEnv) -> None:
         self.cfg = cfg
         self.decisions = 0

@@ -20,14 +20,14 @@ from fslam.msgs import (
     PointMap,
     TrackingResult,
 )
-from fslam.pipeline.stage import StageContext, StageEnv, StageSpec
+from fslam.pipeline.stage import Stage, StageContext, StageEnv, StageSpec
 
 __all__ = ["LIFT", "LiftStage"]
 
 INPUTS = ("/sensor", "/track/result", "/track/pointmap", "/perceive/detections", "/perceive/frame_result")
 
 
-class LiftStage:
+class LiftStage(Stage):
     """Stateless: each frame's observations depend on that frame's inputs only."""
 
     def __init__(self, cfg: LiftConfig, env: StageEnv) -> None:

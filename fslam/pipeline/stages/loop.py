@@ -39,7 +39,7 @@ from fslam.msgs import (
     VerificationResult,
 )
 from fslam.pipeline.errors import PipelineError
-from fslam.pipeline.stage import StageContext, StageEnv, StageSpec
+from fslam.pipeline.stage import Stage, StageContext, StageEnv, StageSpec
 
 __all__ = ["LOOP", "LoopConfig", "LoopStage"]
 
@@ -81,7 +81,7 @@ def _matches(score: TopologyScore) -> tuple[GraphletMatch, ...]:
     )
 
 
-class LoopStage:
+class LoopStage(Stage):
     """Retrieval and verification on keyframes."""
 
     def __init__(self, cfg: LoopConfig, env: StageEnv) -> None:

@@ -27,14 +27,14 @@ from fslam.msgs import (
     TrackingResult,
 )
 from fslam.pipeline.errors import PipelineError
-from fslam.pipeline.stage import StageContext, StageEnv, StageSpec
+from fslam.pipeline.stage import Stage, StageContext, StageEnv, StageSpec
 
 __all__ = ["MAP", "MapStage"]
 
 POSES_TOPIC = "/optimize/poses"
 
 
-class MapStage:
+class MapStage(Stage):
     """Thin wrapper of :class:`fslam.map.mapper.Mapper`."""
 
     def __init__(self, cfg: MapConfig, env: StageEnv) -> None:

@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 
 from fslam.config import check_range, setting
-from fslam.geom.se3 import inv_T, rotation_angle_rad
 from fslam.msgs import (
     CandidateStream,
     LoopGateDecision,
@@ -24,8 +23,9 @@ from fslam.msgs import (
     TrackStatus,
     VerificationResult,
 )
+from fslam.optimize.loop_gate import LoopGateLimits, gate_loop, path_between_m
 from fslam.optimize.pose_graph import PoseGraph, PoseGraphConfig
-from fslam.pipeline.stage import StageContext, StageEnv, StageSpec
+from fslam.pipeline.stage import Stage, StageContext, StageEnv, StageSpec
 
 __all__ = ["OPTIMIZE", "OptimizeConfig", "OptimizeStage"]
 
@@ -54,7 +54,7 @@ class OptimizeConfig(PoseGraphConfig):
             check_range(f"optimize.{name}", getattr(self, name), lo=0.0)
 
 
-class OptimizeStage:
+class OptimizeStage(Stage):
     """Keeps the pose graph and re-optimises it when loops arrive."""
 
     def __init__(self, cfg: OptimizeConfig, env: StageEnv) -> None:
@@ -66,23 +66,20 @@ class OptimizeStage:
     def _gate(
         self, kf_a: int, kf_b: int, T_a_b: np.ndarray, streams: tuple[CandidateStream, ...]
     ) -> LoopGateDecision:
-        est = inv_T(self.graph.pose_estimate(kf_a)) @ self.graph.pose_estimate(kf_b)
-        E = inv_T(est) @ T_a_b
-        dt = float(np.linalg.norm(E[:3, 3]))
-        dr = rotation_angle_rad(E[:3, :3])
-        path = abs(self.path_m.get(kf_a, 0.0) - self.path_m.get(kf_b, 0.0))
         c = self.cfg
-        max_t = c.gate_trans_m + c.gate_trans_per_m * path
-        max_r = c.gate_rot_rad + c.gate_rot_per_m * path
-        if c.loop_gate and dt > max_t:
-            return LoopGateDecision(
-                kf_a, kf_b, False, f"translation {dt:.2f} m > {max_t:.2f} m", dt, dr, path, streams
-            )
-        if c.loop_gate and dr > max_r:
-            return LoopGateDecision(
-                kf_a, kf_b, False, f"rotation {dr:.3f} rad > {max_r:.3f} rad", dt, dr, path, streams
-            )
-        return LoopGateDecision(kf_a, kf_b, True, "added", dt, dr, path, streams)
+        limits = LoopGateLimits(
+            c.loop_gate, c.gate_trans_m, c.gate_trans_per_m, c.gate_rot_rad, c.gate_rot_per_m
+        )
+        v = gate_loop(
+            self.graph.pose_estimate(kf_a),
+            self.graph.pose_estimate(kf_b),
+            T_a_b,
+            path_between_m(self.path_m, kf_a, kf_b),
+            limits,
+        )
+        return LoopGateDecision(
+            kf_a, kf_b, v.added, v.reason, v.trans_discrepancy_m, v.rot_discrepancy_rad, v.path_m, streams
+        )
 
     def step(self, ctx: StageContext) -> Mapping[str, Any]:
         track: TrackingResult = ctx.inputs["/track/result"]

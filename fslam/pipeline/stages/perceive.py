@@ -39,7 +39,7 @@ from fslam.perceive.relations2d import PromptSet
 from fslam.perceive.sim_segmenter import SimSegmenter, SimSegmenterConfig
 from fslam.perceive.sim_tagger import SimTagger, SimTaggerConfig
 from fslam.pipeline.errors import PipelineError
-from fslam.pipeline.stage import StageContext, StageEnv, StageSpec
+from fslam.pipeline.stage import Stage, StageContext, StageEnv, StageSpec
 
 __all__ = ["PERCEIVE", "LlmBackend", "PerceiveConfig", "PerceiveStage", "SegmenterBackend", "TaggerBackend"]
 
@@ -122,7 +122,7 @@ def _simulated_backends(cfg: PerceiveConfig) -> tuple[str, ...]:
     return tuple(name for name, simulated in picks if simulated)
 
 
-class PerceiveStage:
+class PerceiveStage(Stage):
     """Tags, reasons and segments one frame."""
 
     def __init__(self, cfg: PerceiveConfig, env: StageEnv) -> None:

@@ -24,7 +24,7 @@ from fslam.msgs import (
     TrackStatus,
 )
 from fslam.pipeline.errors import PipelineError
-from fslam.pipeline.stage import StageContext, StageEnv, StageSpec
+from fslam.pipeline.stage import Stage, StageContext, StageEnv, StageSpec
 from fslam.track.ground_truth import GroundTruthBackbone, GroundTruthConfig
 from fslam.track.rgbd import RgbdTracker, RgbdTrackerConfig, extract_features
 
@@ -73,7 +73,7 @@ def _require_mast3r(cfg: Mast3rConfig) -> None:
     )
 
 
-class TrackStage:
+class TrackStage(Stage):
     """Runs the configured backbone frame by frame."""
 
     def __init__(self, cfg: TrackConfig, env: StageEnv) -> None:
