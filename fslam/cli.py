@@ -618,7 +618,12 @@ def demo(
 
 @app.command()
 def ate(
-    gt: Annotated[Path, typer.Argument(help="Ground-truth TUM trajectory (timestamp tx ty tz qx qy qz qw).")],
+    gt: Annotated[
+        Path,
+        typer.Argument(
+            help="Ground truth: a TUM trajectory (timestamp tx ty tz qx qy qz qw) or an ICL-NUIM / Open3D .log."
+        ),
+    ],
     est: Annotated[Path, typer.Argument(help="Estimated TUM trajectory.")],
     align: Annotated[
         str, typer.Option("--align", help="Umeyama alignment: sim3 (with scale), se3 or none.")
@@ -637,9 +642,15 @@ def ate(
             "of the shorter trajectory takes its nearest stamp, which may be reused).",
         ),
     ] = "one_to_one",
+    gt_format: Annotated[
+        str, typer.Option("--gt-format", help="Ground-truth format: tum, log, or auto (.log by extension).")
+    ] = "auto",
+    gt_fps: Annotated[
+        float, typer.Option("--gt-fps", help="A .log ground truth's frame k is at k / fps seconds.")
+    ] = 30.0,
     json_: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
-    """ATE (position RMSE after alignment) of a TUM trajectory against a TUM ground truth.
+    """ATE (position RMSE after alignment) of a TUM trajectory against a TUM or .log ground truth.
 
     The same association, Umeyama alignment and statistics as `fslam eval` (docs/evaluation.md, ATE).
 
@@ -649,8 +660,22 @@ def ate(
 
       fslam ate groundtruth.txt estimate.txt --align se3 --t-max-diff 0.02 --association nearest --json
     """
-    from fslam.eval.ate import AlignMode, Association, AteConfig, compute_ate, read_tum_trajectory
+    from fslam.eval.ate import (
+        AlignMode,
+        Association,
+        AteConfig,
+        TrajectoryFormat,
+        compute_ate,
+        read_ground_truth,
+        read_tum_trajectory,
+    )
 
+    try:
+        fmt = TrajectoryFormat(gt_format)
+    except ValueError:
+        raise typer.BadParameter(
+            f"{gt_format!r}: expected auto, tum or log", param_hint="--gt-format"
+        ) from None
     try:
         mode = AlignMode(align)
     except ValueError:
@@ -663,7 +688,7 @@ def ate(
         ) from None
     try:
         cfg = AteConfig(align=mode, max_diff_s=t_max_diff, offset_s=t_offset, association=pairing)
-        g = read_tum_trajectory(gt)
+        g = read_ground_truth(gt, fmt, fps=gt_fps)
         e = read_tum_trajectory(est)
         r = compute_ate(e, g, cfg)
     except FslamError as exc:
@@ -713,8 +738,14 @@ def eval_(
     ] = None,
     gt: Annotated[
         Path | None,
-        typer.Option("--gt", help="Ground-truth TUM trajectory to use instead of the log's /gt/pose."),
+        typer.Option(
+            "--gt",
+            help="Ground-truth trajectory (TUM, or a .log whose frame k is the log's frame k) instead of /gt/pose.",
+        ),
     ] = None,
+    gt_format: Annotated[
+        str, typer.Option("--gt-format", help="Format of --gt: tum, log, or auto (.log by extension).")
+    ] = "auto",
 ) -> None:
     """ATE (loop-closed and odometry-only) and node / triplet Recall@K of the final graph.
 
@@ -729,14 +760,21 @@ def eval_(
       fslam eval run.mcap --gt groundtruth.txt
     """
     from fslam.config import apply_set
-    from fslam.eval.ate import read_tum_trajectory, write_tum_trajectory
+    from fslam.eval.ate import TrajectoryFormat, read_ground_truth, write_tum_trajectory
     from fslam.eval.log_eval import LogEvalConfig, evaluate_log
     from fslam.log import open_log
 
     try:
+        fmt = TrajectoryFormat(gt_format)
+    except ValueError:
+        raise typer.BadParameter(
+            f"{gt_format!r}: expected auto, tum or log", param_hint="--gt-format"
+        ) from None
+    try:
         cfg = apply_set(LogEvalConfig(), list(set_ or []))
-        external = read_tum_trajectory(gt) if gt is not None else None
-        ev = evaluate_log(open_log(log), cfg, ground_truth=external)
+        opened = open_log(log)
+        external = read_ground_truth(gt, fmt, log=opened) if gt is not None else None
+        ev = evaluate_log(opened, cfg, ground_truth=external)
         if tum_out is not None:
             tum_out.mkdir(parents=True, exist_ok=True)
             files = [("estimate", ev.trajectories.optimized), ("odometry", ev.trajectories.odometry)]

@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,12 +30,18 @@ from fslam.geom.sim3 import Sim3, umeyama
 from fslam.geom.trajectory import (
     Association,
     Trajectory,
+    TrajectoryFormat,
     associate,
     associate_nearest,
     associate_stamps,
+    read_trajectory,
     read_tum_trajectory,
+    trajectory_format,
     write_tum_trajectory,
 )
+
+if TYPE_CHECKING:
+    from fslam.log import Log
 
 __all__ = [
     "AlignMode",
@@ -43,10 +50,12 @@ __all__ = [
     "AteError",
     "AteResult",
     "Trajectory",
+    "TrajectoryFormat",
     "associate",
     "associate_nearest",
     "compute_ate",
     "m_to_mm",
+    "read_ground_truth",
     "read_tum_trajectory",
     "write_tum_trajectory",
 ]
@@ -183,3 +192,35 @@ def compute_ate(est: Trajectory, gt: Trajectory, config: AteConfig | None = None
         est_index=ie,
         gt_index=ig,
     )
+
+
+#: Frame rate that gives a ``.log`` ground truth its stamps when no log is at hand (ICL-NUIM: 30 Hz).
+LOG_FPS = 30.0
+
+
+def read_ground_truth(
+    path: str | Path,
+    fmt: TrajectoryFormat = TrajectoryFormat.AUTO,
+    *,
+    log: Log | None = None,
+    fps: float = LOG_FPS,
+) -> Trajectory:
+    """A ground-truth trajectory file for ``fslam ate`` / ``fslam eval --gt``: TUM, or ICL-NUIM / Open3D ``.log``.
+
+    A ``.log`` holds frame indices. Against a log, frame ``k`` takes the stamp of the log's frame ``k``
+    (its ``/source/frame`` tick), so the poses pair with the frames exactly; without one it takes
+    ``k / fps`` seconds.
+
+    Raises:
+        TrajectoryError: The file cannot be read or is malformed, or a frame index is not in the log.
+    """
+    if trajectory_format(path, fmt) is not TrajectoryFormat.LOG:
+        return read_tum_trajectory(path)
+    if log is None:
+        return read_trajectory(path, TrajectoryFormat.LOG, fps=fps)
+    stamps = {m.sequence: m.log_time for m in log.iter_raw(["/source/frame"], on_damaged=lambda _: None)}
+    n = max(stamps, default=-1) + 1
+    frame_stamps = np.array([stamps.get(k, -1) for k in range(n)], dtype=np.int64)
+    traj = read_trajectory(path, TrajectoryFormat.LOG, frame_stamps_ns=frame_stamps)
+    keep = traj.stamp_ns >= 0  # frames the log does not hold (e.g. in a damaged chunk) pair with nothing
+    return Trajectory(traj.stamp_ns[keep], traj.T_world_cam[keep])
