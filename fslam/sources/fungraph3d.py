@@ -257,7 +257,7 @@ class FunGraph3DSequence(FileSequence):
 
     def describe(self) -> dict[str, Any]:
         """Source description for the log."""
-        return self._describe_sequence("fungraph3d", self.groundtruth_file)
+        return self._describe_sequence("fungraph3d", self.layout, self.stamp_source, self.groundtruth_file)
 
 
 def open_fungraph3d(root: str | Path, config: FunGraph3DConfig | None = None) -> FunGraph3DSequence:

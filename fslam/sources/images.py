@@ -241,12 +241,14 @@ class IndexedReader:
 class FileSequence(IndexedReader):
     """A finite reader of image files with optional depth files and a calibration per frame.
 
-    Subclasses set ``image_dir`` (named in errors), ``config`` (with ``depth_units_per_m``), ``_files``,
-    ``_depth`` (None for RGB only), ``_calibs``, ``_stamps`` and ``_gt``, and say how a raw image of a
-    calibration becomes an output image (:meth:`_camera_of`, :meth:`_apply`). A frame whose output pixels
-    are the files' decoded pixels carries the files' bytes (``rgb_file`` / ``depth_file``).
+    Subclasses set ``root`` (the folder opened), ``image_dir`` (named in errors), ``config`` (with
+    ``depth_units_per_m``), ``_files``, ``_depth`` (None for RGB only), ``_calibs``, ``_stamps`` and ``_gt``,
+    and say how a raw image of a calibration becomes an output image (:meth:`_camera_of`, :meth:`_apply`).
+    A frame whose output pixels are the files' decoded pixels carries the files' bytes (``rgb_file`` /
+    ``depth_file``).
     """
 
+    root: Path
     image_dir: Path
     config: Any
     _files: list[Path]
@@ -291,6 +293,8 @@ class FileSequence(IndexedReader):
     def _describe_sequence(
         self,
         name: str,
+        layout: str,
+        stamps: str,
         groundtruth: Path | None,
         middle: dict[str, Any] | None = None,
         tail: dict[str, Any] | None = None,
@@ -299,12 +303,12 @@ class FileSequence(IndexedReader):
         cam = self.intrinsics
         out: dict[str, Any] = {
             "name": name,
-            "path": str(getattr(self, "root", self.image_dir)),
-            "layout": getattr(self, "layout", None),
+            "path": str(self.root),
+            "layout": layout,
             "frames": len(self),
             "size": [cam.width, cam.height],
             "has_depth": self.has_depth,
-            "stamps": getattr(self, "stamp_source", None),
+            "stamps": stamps,
             "intrinsics": self._calibs[0].describe(),
             "per_frame_intrinsics": self.per_frame_intrinsics,
         }

@@ -566,6 +566,8 @@ class SceneFun3DSequence(FileSequence):
         """Source description for the log."""
         return self._describe_sequence(
             "scenefun3d",
+            self.layout,
+            self.stamp_source,
             self.trajectory_file,
             middle={"sky_direction": self.sky.value},
             tail={"frames_with_interpolated_gt": sum(self._interpolated)},
