@@ -26,7 +26,7 @@ from fslam.log import Compression, ImageFormat, LogConfig, LogWriter, RunInfo, S
 from fslam.log.reader import LogFile
 from fslam.sources.builtin import BuiltinConfig, BuiltinSource
 
-__all__ = ["MAP_REPLAY_TOPICS", "chunk_selection", "run", "stage_messages"]
+__all__ = ["BYTE_GROUPS", "MAP_REPLAY_TOPICS", "chunk_selection", "log_bytes", "run", "stage_messages"]
 
 _INFO = RunInfo(
     __version__, "bench", "bench", {}, 0, {"kind": "bench"}, (StageRun("source", StageMode.LIVE),), {}
@@ -56,6 +56,17 @@ _SMALL_TOPICS = (
 #: What a replay from the mapper reads from its parent: ticks, tracking, the LLM frame result and the
 #: lifted observations (mid lane), never images, depth, masks, pointmaps or features.
 MAP_REPLAY_TOPICS = ("/source/frame", "/track/result", "/perceive/frame_result", "/lift/observations")
+
+#: Channel groups of the per-frame byte breakdown (``log_bytes``); other channels are ``small``.
+BYTE_GROUPS: dict[str, tuple[str, ...]] = {
+    "images": ("/sensor/rgb", "/sensor/depth"),
+    "gt_masks": ("/gt/masks",),
+    "detection_masks": ("/perceive/detections", "/perceive/cassette"),
+    "track_bulk": ("/track/pointmap", "/track/features"),
+    "observations": ("/lift/observations",),
+}
+_GROUP_CHUNK_BYTES = 4 * 1024 * 1024  # the default bulk-lane chunk size
+_GROUP_ZSTD_LEVEL = 3  # the writer's level
 
 _LABELS = ("cabinet", "drawer", "handle", "knob", "door", "stove", "button", "fridge")
 _ROLES = (
@@ -495,6 +506,73 @@ def chunk_selection(path: Path, logical_topics: tuple[str, ...]) -> dict[str, fl
     }
 
 
+def log_bytes(path: Path) -> dict[str, Any]:
+    """Bytes per frame of a log: the file, and per channel group (:data:`BYTE_GROUPS`).
+
+    Per group: ``payload_kb_per_frame`` (message bytes before chunk compression) and
+    ``zstd_kb_per_frame`` (the group's messages compressed on their own, in bulk-chunk-sized runs at
+    the writer's zstd level). Chunks mix a lane's channels, so the groups' compressed sizes are an
+    attribution, not an exact split of the file; their sum is close to the file's chunk bytes.
+    Frames are counted by ``/source/frame`` ticks.
+    """
+    import zstandard
+
+    lf = LogFile(path)
+    group_of = {t: g for g, ts in BYTE_GROUPS.items() for t in ts}
+    payload: dict[str, int] = {}
+    runs: dict[str, list[bytes]] = {}
+    run_bytes: dict[str, int] = {}
+    packed: dict[str, int] = {}
+    z = zstandard.ZstdCompressor(level=_GROUP_ZSTD_LEVEL)
+    frames = 0
+    for m in lf.iter_raw():
+        if m.topic == "/source/frame":
+            frames += 1
+        g = group_of.get(m.topic, "small")
+        payload[g] = payload.get(g, 0) + len(m.data)
+        runs.setdefault(g, []).append(m.data)
+        run_bytes[g] = run_bytes.get(g, 0) + len(m.data)
+        if run_bytes[g] >= _GROUP_CHUNK_BYTES:
+            packed[g] = packed.get(g, 0) + len(z.compress(b"".join(runs[g])))
+            runs[g], run_bytes[g] = [], 0
+    for g, rest in runs.items():
+        if rest:
+            packed[g] = packed.get(g, 0) + len(z.compress(b"".join(rest)))
+    n = max(frames, 1)
+    size = path.stat().st_size
+    return {
+        "frames": frames,
+        "file_mb": size / 1e6,
+        "file_mb_per_frame": size / n / 1e6,
+        "groups": {
+            g: {
+                "payload_kb_per_frame": payload.get(g, 0) / n / 1e3,
+                "zstd_kb_per_frame": packed.get(g, 0) / n / 1e3,
+            }
+            for g in (*BYTE_GROUPS, "small")
+        },
+    }
+
+
+def _kitchen_bytes(tmp: Path, frames: int) -> dict[str, Any]:
+    """Record ``frames`` frames of the synthetic kitchen with the default settings and measure its bytes."""
+    from fslam.pipeline import find_preset, load_recipe, record
+
+    preset = find_preset("synthetic-kitchen")
+    recipes = [load_recipe(preset)] if preset is not None else []
+    path = tmp / "kitchen.mcap"
+    record(
+        pipeline_name="functional-slam",
+        source_name="synthetic",
+        recipes=recipes,
+        sets=[f"run.max_frames={frames}"],
+        out=path,
+    )
+    out = log_bytes(path)
+    path.unlink()
+    return out
+
+
 def _read_map_inputs(path: Path) -> tuple[float, int]:
     log = open_log(path)
     t0 = time.perf_counter()
@@ -622,9 +700,14 @@ def run(out_dir: Path, *, quick: bool = False, say: Callable[[str], None] = lamb
                     f"map-replay read: {m['chunks_read']} of {m['chunks_total']} chunks, "
                     f"{m['mb_decompressed']:.1f} of {m['mb_total']:.1f} MB decompressed"
                 )
+        kitchen_frames = 10 if quick else 100
+        results["kitchen_bytes"] = _kitchen_bytes(tmp, kitchen_frames)
+        kb = results["kitchen_bytes"]
+        say(f"kitchen log ({kb['frames']} frames): {kb['file_mb_per_frame']:.3f} MB/frame")
     config = {
         "quick": quick,
         "frames": n,
+        "kitchen_frames": kitchen_frames,
         "resolution": [640, 480],
         "compressions": [c.value for c in (Compression.NONE, Compression.LZ4, Compression.ZSTD)],
         "image_formats": [f.value for f in (ImageFormat.PNG, ImageFormat.RAW)],
@@ -699,4 +782,23 @@ def _markdown(r: dict[str, Any]) -> str:
             f"{m['decoded_msgs_per_s']:,.0f} |",
             "",
         ]
+    kb = r.get("kitchen_bytes")
+    if kb:
+        lines += [
+            "## Log bytes per frame of a synthetic-kitchen recording",
+            "",
+            f"`synthetic-kitchen` (640×480), {kb['frames']} frames, default settings: "
+            f"**{kb['file_mb_per_frame']:.3f} MB per frame** ({kb['file_mb']:.1f} MB). Per channel group: the "
+            "message bytes before chunk compression, and the group's messages compressed on their own "
+            "(zstd, writer level, bulk-chunk-sized runs), an attribution of the file's bytes.",
+            "",
+            "| group | channels | payload kB/frame | zstd kB/frame |",
+            "|---|---|---|---|",
+        ]
+        for g, v in kb["groups"].items():
+            chans = ", ".join(f"`{t}`" for t in BYTE_GROUPS.get(g, ())) or "everything else"
+            lines.append(
+                f"| {g} | {chans} | {v['payload_kb_per_frame']:.1f} | {v['zstd_kb_per_frame']:.1f} |"
+            )
+        lines.append("")
     return "\n".join(lines)

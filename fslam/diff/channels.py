@@ -11,6 +11,7 @@ from __future__ import annotations
 import enum
 import fnmatch
 import hashlib
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -95,27 +96,109 @@ class DiffResult:
         }
 
 
-def _fingerprints(log: Log, topics: Sequence[str]) -> dict[str, list[tuple[int, int, bytes]]]:
-    out: dict[str, list[tuple[int, int, bytes]]] = {t: [] for t in topics}
-    for m in log.iter_raw(topics):
-        out[m.topic].append((m.sequence, m.log_time, hashlib.blake2b(m.data, digest_size=16).digest()))
-    return out
+_Key = tuple[int, int]  # (log time, sequence): the order both logs are read in
+_Print = tuple[int, int, bytes]  # (sequence, log time, payload digest)
 
 
-def _compare(a: list[tuple[int, int, bytes]], b: list[tuple[int, int, bytes]]) -> tuple[int | None, str]:
-    for x, y in zip(a, b, strict=False):
-        if x == y:
-            continue
-        if x[0] != y[0]:
-            return min(x[0], y[0]), f"frame {x[0]} in A vs frame {y[0]} in B"
-        if x[1] != y[1]:
-            return x[0], "log time"
-        return x[0], "payload"
-    if len(a) > len(b):
-        return a[len(b)][0], f"{len(a) - len(b)} more message(s) in A"
-    if len(b) > len(a):
-        return b[len(a)][0], f"{len(b) - len(a)} more message(s) in B"
-    return None, ""
+def _key(p: _Print) -> _Key:
+    return (p[1], p[0])
+
+
+def _differ(x: _Print, y: _Print) -> tuple[int, str]:
+    """Where and why the first differing pair of messages differs."""
+    if x[0] != y[0]:
+        return min(x[0], y[0]), f"frame {x[0]} in A vs frame {y[0]} in B"
+    if x[1] != y[1]:
+        return x[0], "log time"
+    return x[0], "payload"
+
+
+class _Pairing:
+    """Streaming positional comparison of one channel's messages in A and B.
+
+    The k-th message of A is compared with the k-th of B as both logs are read in lockstep, so only
+    the messages of one side that the other has not reached yet are held: those sharing the other
+    side's next (log time, sequence), since a pending message older than that can no longer be
+    matched (its pair is bound to differ), and only the first such one is kept. Memory per channel
+    is therefore bounded by the messages of one frame, not by the length of the run.
+    """
+
+    def __init__(self) -> None:
+        self.count: list[int] = [0, 0]
+        self.first_of: list[int | None] = [None, None]  # first message's frame per side
+        self.min_frame: int | None = None
+        self.first: int | None = None
+        self.reason = ""
+        self.done = False
+        self.doomed = False  # the head of ``pending`` cannot match: the rest need not be held
+        self.pending: deque[_Print] = deque()
+        self.pending_side = 0
+
+    def feed(self, side: int, p: _Print, other_next: _Key | None) -> None:
+        """Take the next message of side 0 (A) or 1 (B); ``other_next`` is the other side's next key."""
+        self.count[side] += 1
+        if self.first_of[side] is None:
+            self.first_of[side] = p[0]
+        self.min_frame = p[0] if self.min_frame is None else min(self.min_frame, p[0])
+        if self.done:
+            return
+        if self.pending and self.pending_side != side:
+            x = self.pending.popleft()
+            a, b = (x, p) if side == 1 else (p, x)
+            if a != b:
+                self.first, self.reason = _differ(a, b)
+                self.done = True
+                self.pending.clear()
+            elif not self.pending:
+                self.doomed = False
+            return
+        self.pending_side = side
+        if self.doomed:
+            return
+        self.pending.append(p)
+        if other_next is None or _key(self.pending[0]) < other_next:
+            self.doomed = True
+            while len(self.pending) > 1:
+                self.pending.pop()
+
+    def result(self) -> tuple[int | None, str]:
+        """(first differing frame, reason) once both sides are read: as a positional comparison."""
+        if self.done:
+            return self.first, self.reason
+        a, b = self.count
+        if a > b:
+            return self.pending[0][0], f"{a - b} more message(s) in A"
+        if b > a:
+            return self.pending[0][0], f"{b - a} more message(s) in B"
+        return None, ""
+
+
+def _pair_channels(a: Log, b: Log, topics_a: Sequence[str], topics_b: Sequence[str]) -> dict[str, _Pairing]:
+    """Read both logs once, in lockstep by (log time, sequence), pairing each channel's messages."""
+    pairs: dict[str, _Pairing] = {t: _Pairing() for t in {*topics_a, *topics_b}}
+    streams = [
+        iter(a.iter_raw(topics_a)) if topics_a else iter(()),
+        iter(b.iter_raw(topics_b)) if topics_b else iter(()),
+    ]
+    heads = [next(streams[0], None), next(streams[1], None)]
+    while heads[0] is not None or heads[1] is not None:
+        h0, h1 = heads
+        side = (
+            0
+            if h1 is None or (h0 is not None and (h0.log_time, h0.sequence) <= (h1.log_time, h1.sequence))
+            else 1
+        )
+        m = heads[side]
+        assert m is not None
+        heads[side] = next(streams[side], None)
+        other = heads[1 - side]
+        digest = hashlib.blake2b(m.data, digest_size=16).digest()
+        pairs[m.topic].feed(
+            side,
+            (m.sequence, m.log_time, digest),
+            None if other is None else (other.log_time, other.sequence),
+        )
+    return pairs
 
 
 def _same_channel(x: ChannelInfo, y: ChannelInfo) -> bool:
@@ -148,8 +231,7 @@ def diff_logs(a: Log, b: Log, *, ignore: Sequence[str] = DEFAULT_IGNORE) -> Diff
     cb: dict[str, ChannelInfo] = {c.topic: c for c in b.channels() if keep(c.topic)}
     # a channel both logs read from the same file (an overlay and its parent) is the same channel
     shared = {t for t in set(ca) & set(cb) if _same_channel(ca[t], cb[t])}
-    fa = _fingerprints(a, sorted(set(ca) - shared))
-    fb = _fingerprints(b, sorted(set(cb) - shared))
+    pairs = _pair_channels(a, b, sorted(set(ca) - shared), sorted(set(cb) - shared))
     results: list[ChannelDiff] = []
     for topic in sorted(set(ca) | set(cb)):
         if topic in shared:
@@ -157,13 +239,13 @@ def diff_logs(a: Log, b: Log, *, ignore: Sequence[str] = DEFAULT_IGNORE) -> Diff
                 ChannelDiff(topic, ChannelStatus.IDENTICAL, ca[topic].count, cb[topic].count, None, "")
             )
             continue
+        p = pairs[topic]
+        n_a, n_b = p.count
         if topic not in cb:
-            first = fa[topic][0][0] if fa[topic] else None
-            results.append(ChannelDiff(topic, ChannelStatus.ONLY_A, len(fa[topic]), 0, first, "missing in B"))
+            results.append(ChannelDiff(topic, ChannelStatus.ONLY_A, n_a, 0, p.first_of[0], "missing in B"))
             continue
         if topic not in ca:
-            first = fb[topic][0][0] if fb[topic] else None
-            results.append(ChannelDiff(topic, ChannelStatus.ONLY_B, 0, len(fb[topic]), first, "missing in A"))
+            results.append(ChannelDiff(topic, ChannelStatus.ONLY_B, 0, n_b, p.first_of[1], "missing in A"))
             continue
         x, y = ca[topic], cb[topic]
         if (x.schema_name, x.schema_data, x.message_encoding) != (
@@ -171,19 +253,18 @@ def diff_logs(a: Log, b: Log, *, ignore: Sequence[str] = DEFAULT_IGNORE) -> Diff
             y.schema_data,
             y.message_encoding,
         ):
-            first = min((m[0] for m in fa[topic] + fb[topic]), default=None)
             results.append(
                 ChannelDiff(
                     topic,
                     ChannelStatus.DIFFERENT,
-                    len(fa[topic]),
-                    len(fb[topic]),
-                    first,
+                    n_a,
+                    n_b,
+                    p.min_frame,
                     f"schema ({x.schema_name} vs {y.schema_name})",
                 )
             )
             continue
-        first, reason = _compare(fa[topic], fb[topic])
+        first, reason = p.result()
         status = ChannelStatus.IDENTICAL if first is None else ChannelStatus.DIFFERENT
-        results.append(ChannelDiff(topic, status, len(fa[topic]), len(fb[topic]), first, reason))
+        results.append(ChannelDiff(topic, status, n_a, n_b, first, reason))
     return DiffResult(str(a.path), str(b.path), tuple(results), tuple(ignore))

@@ -461,7 +461,13 @@ def load_graph(log: Log, at_frame: int | None = None) -> GraphView | None:
             f"(its first snapshot is at frame {first_frame})"
         )
     snap: GraphSnapshot = reader.decode(*chosen)  # a run stopped before its end: its last snapshot
-    tracks: list[TrackingResult] = reader.read(TRACK_TOPIC) if reader.has(TRACK_TOPIC) else []
+    # only keyframes' tracking results compose keyframe poses: stream the rest past (bounded memory)
+    tracks: list[TrackingResult] = []
+    if reader.has(TRACK_TOPIC):
+        for topic, m in reader.raw([TRACK_TOPIC]):
+            t: TrackingResult = reader.decode(topic, m)
+            if t.is_keyframe:
+                tracks.append(t)
     updates: list[PoseUpdate] = reader.read(POSES_TOPIC) if reader.has(POSES_TOPIC) else []
     if not snap.final:
         tracks = [t for t in tracks if t.frame <= snap.frame]

@@ -16,11 +16,19 @@ dataclass annotation        protobuf
 ``bool`` / ``str`` / ``bytes``  ``bool`` / ``string`` / ``bytes``
 ``str`` Enum                ``string`` (the member value; robust to reordering)
 ``numpy.ndarray``           ``fslam.Array`` {dtype, shape, little-endian data}
+compact ``numpy.ndarray``   ``fslam.CompactArray`` (fields in ``compact_fields``, below)
 nested dataclass            its own message ``fslam.<Name>``
 ``tuple[X, ...]``           ``repeated X``
 ``tuple[float, float, float]``  ``repeated double`` (length checked on decode)
 ``X | None``                proto3 ``optional`` / message presence
 =========================  =====================================================
+
+An array field named in the class attribute ``compact_fields`` (a tuple of field names, e.g. the
+label images of the ground-truth masks) is written as ``fslam.CompactArray``: the fields of ``fslam.Array`` (same numbers, so an ``Array``
+written by an older schema version parses as a raw ``CompactArray``) plus ``stored_dtype`` (integer
+arrays are stored as the smallest unsigned dtype that holds them, when they have no negative values)
+and ``codec`` (``zstd``, or empty for raw data). Decoding gives back the declared dtype, shape and
+bytes exactly.
 """
 
 from __future__ import annotations
@@ -43,6 +51,9 @@ __all__ = ["MessageCodec", "codec_for", "file_descriptor_set"]
 
 _PACKAGE = "fslam"
 _ARRAY_NAME = "Array"
+_COMPACT_NAME = "CompactArray"
+
+_ZSTD_LEVEL = 3
 
 _FDP = descriptor_pb2.FieldDescriptorProto
 _SCALARS: dict[type, int] = {
@@ -70,6 +81,7 @@ class _FieldPlan:
     optional: bool
     py_type: Any  # scalar type, enum class, or dataclass type
     fixed_len: int | None  # for fixed-size tuples
+    compact: bool = False  # an array stored as fslam.CompactArray
 
 
 def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
@@ -97,6 +109,10 @@ def _classify(tp: Any, where: str) -> tuple[_Kind, Any]:
 def _plan_fields(cls: type) -> list[_FieldPlan]:
     hints = typing.get_type_hints(cls)
     plans: list[_FieldPlan] = []
+    compact_fields = set(getattr(cls, "compact_fields", ()))
+    unknown = compact_fields - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise MessageError(f"{cls.__name__}.compact_fields names no field {sorted(unknown)[0]!r}")
     for number, f in enumerate(dataclasses.fields(cls), start=1):
         where = f"{cls.__name__}.{f.name}"
         tp, optional = _unwrap_optional(hints[f.name])
@@ -115,7 +131,10 @@ def _plan_fields(cls: type) -> list[_FieldPlan]:
             if optional:
                 raise MessageError(f"{where}: an optional tuple is not supported; use an empty tuple")
         kind, py_type = _classify(tp, where)
-        plans.append(_FieldPlan(f.name, number, kind, repeated, optional, py_type, fixed_len))
+        compact = f.name in compact_fields
+        if compact and kind is not _Kind.ARRAY:
+            raise MessageError(f"{where}: only numpy array fields can be compact")
+        plans.append(_FieldPlan(f.name, number, kind, repeated, optional, py_type, fixed_len, compact))
     return plans
 
 
@@ -125,6 +144,19 @@ def _array_file() -> descriptor_pb2.FileDescriptorProto:
     msg.field.add(name="dtype", number=1, type=_FDP.TYPE_STRING, label=_FDP.LABEL_OPTIONAL)
     msg.field.add(name="shape", number=2, type=_FDP.TYPE_UINT32, label=_FDP.LABEL_REPEATED)
     msg.field.add(name="data", number=3, type=_FDP.TYPE_BYTES, label=_FDP.LABEL_OPTIONAL)
+    return fdp
+
+
+def _compact_file() -> descriptor_pb2.FileDescriptorProto:
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name=f"fslam/{_COMPACT_NAME}.proto", package=_PACKAGE, syntax="proto3"
+    )
+    msg = fdp.message_type.add(name=_COMPACT_NAME)
+    msg.field.add(name="dtype", number=1, type=_FDP.TYPE_STRING, label=_FDP.LABEL_OPTIONAL)
+    msg.field.add(name="shape", number=2, type=_FDP.TYPE_UINT32, label=_FDP.LABEL_REPEATED)
+    msg.field.add(name="data", number=3, type=_FDP.TYPE_BYTES, label=_FDP.LABEL_OPTIONAL)
+    msg.field.add(name="stored_dtype", number=4, type=_FDP.TYPE_STRING, label=_FDP.LABEL_OPTIONAL)
+    msg.field.add(name="codec", number=5, type=_FDP.TYPE_STRING, label=_FDP.LABEL_OPTIONAL)
     return fdp
 
 
@@ -147,7 +179,11 @@ class _Registry:
         self.array_cls = message_factory.GetMessageClass(
             self.pool.FindMessageTypeByName(f"{_PACKAGE}.{_ARRAY_NAME}")
         )
-        self._names: dict[str, type] = {_ARRAY_NAME: np.ndarray}
+        compact = _compact_file()
+        self.pool.Add(compact)
+        self.files[compact.name] = compact
+        self.deps[compact.name] = []
+        self._names: dict[str, type] = {_ARRAY_NAME: np.ndarray, _COMPACT_NAME: np.ndarray}
 
     def file_for(self, cls: type) -> str:
         name = _file_name(cls)
@@ -170,9 +206,10 @@ class _Registry:
             elif p.kind is _Kind.ENUM:
                 fd.type = _FDP.TYPE_STRING
             elif p.kind is _Kind.ARRAY:
+                array_name = _COMPACT_NAME if p.compact else _ARRAY_NAME
                 fd.type = _FDP.TYPE_MESSAGE
-                fd.type_name = f".{_PACKAGE}.{_ARRAY_NAME}"
-                deps.append("fslam/Array.proto")
+                fd.type_name = f".{_PACKAGE}.{array_name}"
+                deps.append(f"fslam/{array_name}.proto")
             else:
                 dep = self.file_for(p.py_type)
                 fd.type = _FDP.TYPE_MESSAGE
@@ -289,6 +326,62 @@ def _array_from_pb(sub: Any) -> np.ndarray:
     return arr.reshape(tuple(sub.shape))
 
 
+def _narrow_dtype(a: np.ndarray) -> np.dtype | None:
+    """The smallest unsigned dtype holding every value of an integer array, if narrower than its own."""
+    if a.dtype.kind not in "iu" or a.size == 0:
+        return None
+    lo, hi = int(a.min()), int(a.max())
+    if lo < 0:
+        return None
+    for dt in (np.dtype("|u1"), np.dtype("<u2"), np.dtype("<u4")):
+        if hi <= np.iinfo(dt).max:
+            return dt if dt.itemsize < a.dtype.itemsize else None
+    return None
+
+
+def _compact_to_pb(sub: Any, a: np.ndarray) -> None:
+    if not isinstance(a, np.ndarray):
+        raise MessageError(f"expected a numpy array, got {type(a).__name__}")
+    if a.dtype.hasobject:
+        raise MessageError("object arrays cannot be encoded")
+    import zstandard
+
+    dt = a.dtype.newbyteorder("<") if a.dtype.byteorder == ">" else a.dtype
+    sub.dtype = dt.str
+    sub.shape.extend(a.shape)
+    stored = _narrow_dtype(a)
+    raw = np.ascontiguousarray(a, dtype=dt if stored is None else stored).tobytes()
+    if stored is not None:
+        sub.stored_dtype = stored.str
+    if raw:
+        sub.codec = "zstd"
+        sub.data = zstandard.ZstdCompressor(level=_ZSTD_LEVEL, write_content_size=True).compress(raw)
+
+
+def _compact_from_pb(sub: Any) -> np.ndarray:
+    dt = np.dtype(sub.dtype)
+    shape = tuple(sub.shape)
+    stored = np.dtype(sub.stored_dtype) if sub.stored_dtype else dt
+    data = sub.data
+    if sub.codec == "zstd":
+        import zstandard
+
+        n = int(np.prod(shape, dtype=np.int64)) * stored.itemsize
+        try:
+            data = zstandard.ZstdDecompressor().decompress(data, max_output_size=n)
+        except zstandard.ZstdError as exc:
+            raise MessageError(f"compact array: {exc}") from None
+        if len(data) != n:
+            raise MessageError(f"compact array: {len(data)} bytes decompressed, {n} expected")
+    elif sub.codec:
+        raise MessageError(f"compact array: unknown codec {sub.codec!r}")
+    arr = np.frombuffer(data, dtype=stored)
+    if stored != dt:
+        arr = arr.astype(dt)
+        arr.flags.writeable = False  # like every other decoded array
+    return arr.reshape(shape)
+
+
 def _as_bool(v: Any) -> bool:
     if isinstance(v, (bool, np.bool_)):
         return bool(v)
@@ -304,6 +397,8 @@ def _generate(cls: type, plans: list[_FieldPlan]) -> tuple[Callable[[Any, Any], 
         "_bool": _as_bool,
         "_arr_fill": _array_to_pb,
         "_arr": _array_from_pb,
+        "_carr_fill": _compact_to_pb,
+        "_carr": _compact_from_pb,
         "MessageError": MessageError,
     }
     fill = ["def fill(pb, o):"]
@@ -340,10 +435,11 @@ def _generate(cls: type, plans: list[_FieldPlan]) -> tuple[Callable[[Any, Any], 
                 fill.append(f"    pb.{n}.extend([x.value for x in v])")
                 read.append(f"    d['{n}'] = tuple([E_{n}[x] for x in pb.{n}])")
             elif p.kind is _Kind.ARRAY:
+                pre = "_carr" if p.compact else "_arr"
                 fill.append(f"    add = pb.{n}.add")
                 fill.append("    for x in v:")
-                fill.append("        _arr_fill(add(), x)")
-                read.append(f"    d['{n}'] = tuple([_arr(x) for x in pb.{n}])")
+                fill.append(f"        {pre}_fill(add(), x)")
+                read.append(f"    d['{n}'] = tuple([{pre}(x) for x in pb.{n}])")
             else:
                 fill.append(f"    add = pb.{n}.add")
                 fill.append("    for x in v:")
@@ -372,7 +468,8 @@ def _generate(cls: type, plans: list[_FieldPlan]) -> tuple[Callable[[Any, Any], 
                 read.append(f"    d['{n}'] = E_{n}[pb.{n}]")
             continue
         if p.kind is _Kind.ARRAY:
-            call_fill, call_read = f"_arr_fill(pb.{n}, v)", f"_arr(pb.{n})"
+            pre = "_carr" if p.compact else "_arr"
+            call_fill, call_read = f"{pre}_fill(pb.{n}, v)", f"{pre}(pb.{n})"
         else:
             call_fill, call_read = f"s = pb.{n}; s.SetInParent(); F_{n}(s, v)", f"R_{n}(pb.{n})"
         fill.append("    if v is not None:")

@@ -108,13 +108,15 @@ class Frame(Value):
         return self.depth.astype(np.float32) / np.float32(self.depth_units_per_m)
 
 
-@message(version=1)
+@message(version=2)
 @dataclass(frozen=True, eq=False)
 class GroundTruthMasks(Value):
     """Ground-truth instance and role masks of a frame (synthetic sources; on ``/gt/masks``).
 
     Only simulated perception back ends read them (as an external service would see the image); the
-    mapper and everything after it never do.
+    mapper and everything after it never do. Both are stored as ``fslam.CompactArray`` (v2: the
+    smallest unsigned dtype that holds the ids, zstd-compressed; v1 stored raw ``fslam.Array``s) and
+    decode to exactly the arrays written, dtype included.
 
     Attributes:
         instance: H×W int32 ground-truth node id per pixel (0 = background).
@@ -125,6 +127,8 @@ class GroundTruthMasks(Value):
     stamp_ns: int
     instance: np.ndarray
     role: np.ndarray
+
+    compact_fields = ("instance", "role")  # not a field: the codec's ``fslam.CompactArray`` fields
 
 
 @message(version=1)

@@ -5,11 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from fslam import msgs
 from fslam.bench.log_suite import MAP_REPLAY_TOPICS, _read_map_inputs, _write, chunk_selection, stage_messages
 from fslam.log import LogConfig, open_log
 from fslam.sources.builtin import BuiltinConfig, BuiltinSource
+from tests.log.helpers import write_log
 
 
 def test_stage_messages_round_trip_on_the_current_types() -> None:
@@ -50,3 +52,31 @@ def test_map_replay_inputs_skip_every_image_chunk(tmp_path: Path) -> None:
             assert {lane[topic_of[c]] for c in ci.message_index_offsets} <= {"small", "mid"}
     _, n = _read_map_inputs(path)
     assert n == 6 * len(MAP_REPLAY_TOPICS)
+
+
+def test_log_bytes_counts_frames_and_splits_payload_by_channel_group(tmp_path: Path) -> None:
+    """Per-frame payload of each group is the encoded size of its messages; frames come from the ticks."""
+    from fslam.bench.log_suite import log_bytes
+
+    n = 5
+    items = []
+    for i in range(n):
+        inst = np.zeros((48, 64), dtype=np.int32)
+        inst[5 : 5 + i + 3, 10:40] = i + 1
+        items += [
+            ("/gt/masks", msgs.GroundTruthMasks(i, 10 * i, inst, (inst > 0).astype(np.uint8))),
+            ("/perceive/tags", msgs.Tags(i, 10 * i, ("cup",) * (i + 1), (0.5,) * (i + 1), "t")),
+            ("/source/frame", msgs.FrameTick(i, 10 * i)),
+        ]
+    path = write_log(tmp_path / "b.mcap", items)
+    want: dict[str, int] = {"gt_masks": 0, "small": 0}
+    for topic, m in items:
+        want["gt_masks" if topic == "/gt/masks" else "small"] += len(msgs.codec_for(type(m)).encode(m))
+    out = log_bytes(path)
+    assert out["frames"] == n
+    assert out["file_mb_per_frame"] == pytest.approx(path.stat().st_size / n / 1e6)
+    groups = out["groups"]
+    assert groups["gt_masks"]["payload_kb_per_frame"] == pytest.approx(want["gt_masks"] / n / 1e3)
+    assert groups["small"]["payload_kb_per_frame"] == pytest.approx(want["small"] / n / 1e3)
+    assert groups["images"] == {"payload_kb_per_frame": 0.0, "zstd_kb_per_frame": 0.0}
+    assert 0 < groups["small"]["zstd_kb_per_frame"] < groups["small"]["payload_kb_per_frame"]
