@@ -240,18 +240,18 @@ class FunGraph3DSequence(FileSequence):
             "set source.fungraph3d.calibration"
         )
 
-    def _transform(self, calib: Calibration) -> ImageTransform:
+    def _transform_for(self, calib: Calibration) -> ImageTransform:
         return self._cached(
             calib, lambda: ImageTransform(calib, self.config.resize, undistort=self.config.undistort)
         )
 
     def _camera_of(self, calib: Calibration) -> CameraIntrinsics:
-        return self._transform(calib).camera
+        return self._transform_for(calib).camera
 
     def _apply(
         self, calib: Calibration, rgb: np.ndarray, depth: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray | None, bool]:
-        t = self._transform(calib)
+        t = self._transform_for(calib)
         rgb, depth = t.apply(rgb, depth)
         return rgb, depth, t.is_identity
 

@@ -243,9 +243,9 @@ class FileSequence(IndexedReader):
 
     Subclasses set ``root`` (the folder opened), ``image_dir`` (named in errors), ``config`` (with
     ``depth_units_per_m``), ``_files``, ``_depth`` (None for RGB only), ``_calibs``, ``_stamps`` and ``_gt``,
-    and say how a raw image of a calibration becomes an output image (:meth:`_camera_of`, :meth:`_apply`).
-    A frame whose output pixels are the files' decoded pixels carries the files' bytes (``rgb_file`` /
-    ``depth_file``).
+    and say how a raw image of a calibration becomes an output image (:meth:`_camera_of`, :meth:`_apply`;
+    by default through one ``_transform`` for every frame). A frame whose output pixels are the files'
+    decoded pixels carries the files' bytes (``rgb_file`` / ``depth_file``).
     """
 
     root: Path
@@ -255,15 +255,18 @@ class FileSequence(IndexedReader):
     _depth: list[Path] | None
     _calibs: list[Calibration]
 
-    def _camera_of(self, calib: Calibration) -> CameraIntrinsics:  # pragma: no cover - overridden
+    _transform: Any  # the ImageTransform of readers with one calibration
+
+    def _camera_of(self, calib: Calibration) -> CameraIntrinsics:
         """Intrinsics of the output images of a calibration."""
-        raise NotImplementedError
+        return self._transform.camera
 
     def _apply(
         self, calib: Calibration, rgb: np.ndarray, depth: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray | None, bool]:  # pragma: no cover - overridden
+    ) -> tuple[np.ndarray, np.ndarray | None, bool]:
         """Output images of raw images of ``calib``, and whether they are the raw pixels unchanged."""
-        raise NotImplementedError
+        rgb, depth = self._transform.apply(rgb, depth)
+        return rgb, depth, self._transform.is_identity
 
     def _cached(self, calib: Calibration, make: Callable[[], _T]) -> _T:
         """A per-calibration object (undistortion maps), the last few kept."""
@@ -685,15 +688,6 @@ class ImageFolder(FileSequence):
             if cfg.groundtruth
             else [None] * len(self._stamps)
         )
-
-    def _camera_of(self, calib: Calibration) -> CameraIntrinsics:
-        return self._transform.camera
-
-    def _apply(
-        self, calib: Calibration, rgb: np.ndarray, depth: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray | None, bool]:
-        rgb, depth = self._transform.apply(rgb, depth)
-        return rgb, depth, self._transform.is_identity
 
     def describe(self) -> dict[str, Any]:
         """Source description for the log."""

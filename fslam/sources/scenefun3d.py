@@ -534,7 +534,7 @@ class SceneFun3DSequence(FileSequence):
 
     # ------------------------------------------------------------------------------------- frames
 
-    def _transform(self, calib: Calibration) -> tuple[ImageTransform, ImageTransform]:
+    def _transform_for(self, calib: Calibration) -> tuple[ImageTransform, ImageTransform]:
         """(undistortion at the stored orientation, resize of the sky-up image) for a calibration."""
 
         def make() -> tuple[ImageTransform, ImageTransform]:
@@ -548,12 +548,12 @@ class SceneFun3DSequence(FileSequence):
         return self._cached(calib, make)
 
     def _camera_of(self, calib: Calibration) -> CameraIntrinsics:
-        return self._transform(calib)[1].camera
+        return self._transform_for(calib)[1].camera
 
     def _apply(
         self, calib: Calibration, rgb: np.ndarray, depth: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray | None, bool]:
-        first, second = self._transform(calib)
+        first, second = self._transform_for(calib)
         rgb, depth = first.apply(rgb, depth)
         if self.sky is not SkyDirection.UP:
             flag = _SKY[self.sky][0]

@@ -343,15 +343,6 @@ class TumSequence(FileSequence):
 
     # ------------------------------------------------------------------ frames
 
-    def _camera_of(self, calib: Calibration) -> CameraIntrinsics:
-        return self.camera
-
-    def _apply(
-        self, calib: Calibration, rgb: np.ndarray, depth: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray | None, bool]:
-        rgb, depth = self._transform.apply(rgb, depth)
-        return rgb, depth, self._transform.is_identity
-
     def describe(self) -> dict[str, Any]:
         """Source description for the log."""
         return {
