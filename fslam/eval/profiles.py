@@ -15,6 +15,7 @@ from fslam.config import check_range, setting
 from fslam.errors import ConfigError
 from fslam.eval.encoders import EncoderConfig
 from fslam.eval.retrieval import Comparison
+from fslam.graph.annotations import ELEMENT_LABELS
 
 __all__ = [
     "ELEMENT_LABELS",
@@ -30,25 +31,7 @@ __all__ = [
     "ProfileSettings",
 ]
 
-#: The 15 ground-truth labels OpenFunGraph counts as interactive elements (evaluation.md §1.7), verbatim,
-#: including the dataset's own spelling "foucet".
-ELEMENT_LABELS: tuple[str, ...] = (
-    "button / knob",
-    "power strip",
-    "light switch",
-    "foucet / handle",
-    "button",
-    "handle",
-    "knob",
-    "knob / button",
-    "foucet / knob / handle",
-    "switch panel / electric outlet",
-    "remote",
-    "electric outlet / power strip",
-    "handle / foucet",
-    "switch panel",
-    "electric outlet",
-)
+# ELEMENT_LABELS is defined once in fslam.graph.annotations and re-exported here.
 
 
 class Profile(enum.StrEnum):

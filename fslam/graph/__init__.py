@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fslam.graph.annotations import (
+    ELEMENT_LABELS,
     AnnotationRecord,
     Dataset,
     DatasetPaths,
@@ -30,6 +31,7 @@ from fslam.graph.ply import read_ply_xyz, write_ply_xyz
 
 __all__ = [
     "AABB",
+    "ELEMENT_LABELS",
     "AnnotationRecord",
     "Dataset",
     "DatasetPaths",

@@ -25,6 +25,7 @@ from fslam.graph.model import LOCAL_EDGE_ROLES, EdgeType, FunctionalGraph, Graph
 from fslam.graph.ply import read_ply_xyz
 
 __all__ = [
+    "ELEMENT_LABELS",
     "AnnotationRecord",
     "Dataset",
     "DatasetPaths",
@@ -39,6 +40,27 @@ __all__ = [
     "scene_ids",
     "topology_roles",
 ]
+
+#: The 15 ground-truth labels OpenFunGraph counts as interactive elements (evaluation.md §1.7), verbatim,
+#: including the dataset's own spelling "foucet". The evaluator and the synthetic world both use this one
+#: definition.
+ELEMENT_LABELS: tuple[str, ...] = (
+    "button / knob",
+    "power strip",
+    "light switch",
+    "foucet / handle",
+    "button",
+    "handle",
+    "knob",
+    "knob / button",
+    "foucet / knob / handle",
+    "switch panel / electric outlet",
+    "remote",
+    "electric outlet / power strip",
+    "handle / foucet",
+    "switch panel",
+    "electric outlet",
+)
 
 
 class Dataset(enum.StrEnum):

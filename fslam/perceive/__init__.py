@@ -8,7 +8,8 @@
   per scene, incremental O-C-U reasoning for tags the atlas does not cover, merged into a
   :class:`FrameResult`.
 * :mod:`~fslam.perceive.knowledge` is a functional knowledge table per scene type;
-  :class:`SimulatedLlm` answers the prompts from it, in-process or behind :class:`SimulatedLlmServer`.
+  :class:`SimulatedLlm` answers the prompts from it, in-process or behind :class:`SimulatedLlmServer` (a
+  simulated LLM server on 127.0.0.1 for tests and offline use, not a model).
 
 See ``docs/perceive-llm.md``.
 """

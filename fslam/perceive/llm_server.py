@@ -1,13 +1,24 @@
-"""The simulated LLM behind a real HTTP server on 127.0.0.1, with fault injection for client tests.
+"""A simulated LLM server for tests and offline use. It is not a language model.
 
-::
+:class:`SimulatedLlmServer` answers OpenAI-compatible chat-completions requests on 127.0.0.1 with a
+:class:`~fslam.perceive.sim_llm.SimulatedLlm`, a deterministic responder that looks the prompt's tags up in
+the functional knowledge table (:mod:`fslam.perceive.knowledge`). No model runs and nothing is learned from
+the image, so its answers are those of the in-process simulated back end (``perceive.llm_backend =
+"simulated"``), only reached over HTTP. It exists to exercise the real HTTP client without a network or an
+API key: retries and ``Retry-After``, timeouts, malformed, truncated or fenced replies, the ``/v1`` fallback
+and 401s, each injected per request by a :class:`Fault`.
+
+A user may run it, for example to try ``perceive.llm_backend = "http"`` offline::
 
     with SimulatedLlmServer(faults=[Fault(status=429, retry_after="2")]) as server:
         cfg = LlmConfig(base_url=server.url)
         ...
     server.requests  # what the server received, headers included
 
-Only the loopback address is ever bound; port 0 picks a free ephemeral port.
+fslam cannot tell who answers an HTTP endpoint, so ``fslam record`` and ``fslam info`` report such a
+run's LLM as live. A log whose LLM answers should be labelled simulated is recorded with
+``perceive.llm_backend = "simulated"`` instead. Only the loopback address is ever bound; port 0 picks a
+free ephemeral port.
 """
 
 from __future__ import annotations
@@ -68,7 +79,9 @@ class ReceivedRequest:
 
 
 class SimulatedLlmServer:
-    """A chat-completions server on ``127.0.0.1`` answering with a :class:`SimulatedLlm`.
+    """A simulated chat-completions server on ``127.0.0.1`` (a :class:`SimulatedLlm`, not a model).
+
+    For tests and offline use: it answers from the knowledge table, see the module docstring.
 
     Args:
         llm: The simulated LLM (default: a plain one).

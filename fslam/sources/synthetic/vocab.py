@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import enum
 
+from fslam.graph.annotations import ELEMENT_LABELS
+
 __all__ = [
     "INTERACTION_ELEMENT_LABELS",
     "LABELS",
@@ -36,24 +38,9 @@ class RelationKind(enum.StrEnum):
     REMOTE = "remote"
 
 
-#: The 15 labels the OpenFunGraph node evaluator counts as interactive elements (verbatim).
-INTERACTION_ELEMENT_LABELS: tuple[str, ...] = (
-    "button / knob",
-    "power strip",
-    "light switch",
-    "foucet / handle",
-    "button",
-    "handle",
-    "knob",
-    "knob / button",
-    "foucet / knob / handle",
-    "switch panel / electric outlet",
-    "remote",
-    "electric outlet / power strip",
-    "handle / foucet",
-    "switch panel",
-    "electric outlet",
-)
+#: The 15 labels the OpenFunGraph node evaluator counts as interactive elements
+#: (:data:`fslam.graph.annotations.ELEMENT_LABELS`).
+INTERACTION_ELEMENT_LABELS: tuple[str, ...] = ELEMENT_LABELS
 
 #: Every label the generator can emit; the semantic mask stores ``LABELS.index(label) + 1``.
 LABELS: tuple[str, ...] = (
