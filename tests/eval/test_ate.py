@@ -21,6 +21,7 @@ from fslam.eval import (
 )
 from fslam.geom import Sim3, exp_se3
 from fslam.geom.trajectory import TrajectoryError
+from tests.conftest import shared_data
 
 
 def _trajectory(n: int, seed: int, t0_ns: int = 1_341_841_278_842_700_000) -> Trajectory:
@@ -153,11 +154,6 @@ def test_tum_reader_names_bad_lines(tmp_path: Path) -> None:
 
 def test_reads_the_cabinet_ground_truth() -> None:
     """The real TUM ground-truth file parses: 58 unit-quaternion poses."""
-    path = (
-        Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "tum_fr3_cabinet" / "groundtruth.txt"
-    )
-    if not path.is_file():
-        pytest.skip(f"TUM fr3/cabinet data not found at {path.resolve()}")
-    gt = read_tum_trajectory(path)
+    gt = read_tum_trajectory(shared_data("tum_fr3_cabinet") / "groundtruth.txt")
     assert len(gt) == 58 and gt.stamp_ns[0] == 1_341_841_278_842_700_000
     assert compute_ate(gt, gt).rmse_m < 1e-12

@@ -13,15 +13,13 @@ from fslam.errors import ConfigError
 from fslam.msgs import Frame
 from fslam.sources.errors import SourceError
 from fslam.sources.tum import TumCamera, TumConfig, open_tum
-
-DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "tum_fr3_cabinet"
+from tests.conftest import shared_data
 
 
 @pytest.fixture(scope="module")
 def data() -> Path:
-    if not (DATA / "frames.txt").is_file():
-        pytest.skip(f"TUM fr3/cabinet data not found at {DATA.resolve()}")
-    return DATA
+    """The shared fr3/cabinet sequence ($FSLAM_SHARED_DATA or ../shared/data), or skip."""
+    return shared_data("tum_fr3_cabinet")
 
 
 def _small_copy(data: Path, dst: Path, n: int = 3) -> Path:
