@@ -64,9 +64,23 @@ def _wait_port(port: int, timeout_s: float) -> None:
 
 
 def screenshot(
-    rrd: str | Path, out: str | Path, *, wait_s: float = 25.0, width: int = 1600, height: int = 1000
+    rrd: str | Path,
+    out: str | Path,
+    *,
+    wait_s: float = 25.0,
+    max_wait_s: float = 180.0,
+    poll_s: float = 4.0,
+    min_bytes: int = 100_000,
+    width: int = 1600,
+    height: int = 1000,
 ) -> Path:
-    """Serve ``rrd`` on 127.0.0.1, load it in headless chromium, wait ``wait_s`` and save a PNG."""
+    """Serve ``rrd`` on 127.0.0.1, load it in headless chromium and save a PNG once the view settles.
+
+    After ``wait_s``, a shot is taken every ``poll_s`` until two in a row are identical and at least
+    ``min_bytes`` long (the loading splash and rerun's welcome page are smaller: the recording has not
+    streamed in yet), or until ``max_wait_s``; the last shot is saved. A busy machine streams slowly, so a
+    fixed wait alone gives the welcome page there.
+    """
     why = screenshot_available()
     if why is not None:
         raise LogError(f"cannot take a screenshot: {why}")
@@ -89,8 +103,15 @@ def screenshot(
             page.goto(
                 web_url(web_port=web, grpc_port=grpc).replace("/?", "/?renderer=webgl&"), wait_until="load"
             )
+            end = time.monotonic() + max_wait_s
             time.sleep(wait_s)
-            page.screenshot(path=str(out))
+            shot = page.screenshot()
+            while time.monotonic() < end:
+                time.sleep(poll_s)
+                prev, shot = shot, page.screenshot()
+                if shot == prev and len(shot) >= min_bytes:
+                    break
+            Path(out).write_bytes(shot)
             browser.close()
     finally:
         os.killpg(server.pid, signal.SIGTERM)

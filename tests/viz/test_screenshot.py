@@ -15,7 +15,7 @@ def test_headless_screenshot_renders_the_recording(tmp_path: Path, tiny_rrd: Pat
     why = screenshot_available()
     if why is not None:
         pytest.skip(why)
-    png = screenshot(tiny_rrd, tmp_path / "shot.png", wait_s=25.0)
+    png = screenshot(tiny_rrd, tmp_path / "shot.png", wait_s=20.0)
     data = png.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     assert struct.unpack(">II", data[16:24]) == (1600, 1000)
