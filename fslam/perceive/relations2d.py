@@ -1,7 +1,8 @@
 """Rule-based 2D relation extraction and detection post-filters of the SAM3 two-stage runtime.
 
 This is the reference's discrete, label-gated relation structure (mapper.md §2, pipeline.md §2.4), usable
-on any detections, real or simulated:
+on any detections, real or simulated; :func:`~fslam.perceive.two_stage.run_two_stage` runs it for every
+segmenter back end:
 
 * :class:`PromptSet`: the prompt labels with their roles and the allowed-parent maps (the paper's δ),
   built from the LLM's ``present`` structure (:meth:`PromptSet.from_present`);
