@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -157,7 +156,7 @@ def invalidate_geometry(state: MapState, node_ids: list[str] | None = None) -> N
 
 # ---- small vectorised geometry ---------------------------------------------------------------------------
 def _obs(fo: FrameObs) -> NodeObservation:
-    return cast(NodeObservation, fo.obs)
+    return fo.obs  # type: ignore[return-value]  # a NodeObservation (FrameObs keeps it untyped)
 
 
 def _apply(R: np.ndarray, t: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -792,9 +791,11 @@ def _parent_terms(fr: _FrameGeom, role: Role, ob: _Obs, cols: _Cols, by_det: dic
     flag = np.zeros((n, m), dtype=bool)
     P = np.zeros((n, m))
     soft = np.zeros(m, dtype=bool)
+    if role is Role.O:
+        return _Parent(C, flag, soft, P)
     hps = [historical_parent(state, nid) for nid in cols.ids]
     hp_ids = sorted({h[0] for h in hps if h[0] and h[0] in state.nodes})
-    if not hp_ids or role is Role.O:
+    if not hp_ids:
         return _Parent(C, flag, soft, P)
     pos = {h: k for k, h in enumerate(hp_ids)}
     col_hp = np.array([pos.get(h[0], -1) for h in hps], dtype=np.int64)
@@ -821,8 +822,10 @@ def _parent_terms(fr: _FrameGeom, role: Role, ob: _Obs, cols: _Cols, by_det: dic
             _, pov = _overlap(pset.box, pset.border, hbox)
             dgeo = np.maximum(0.0, 1.0 - _dist(pset.cen, hwc) / htau[None, :])
             geom = np.where(has_geom[None, :], np.maximum(pov, dgeo), 0.0)
-            same_role = np.array([[_obs(p).role is t.role for t in hp_tracks] for p in pfo], dtype=bool)
-            same_label = np.array([[_obs(p).label == t.label for t in hp_tracks] for p in pfo], dtype=bool)
+            _, (p_role, h_role) = _codes([_obs(p).role.value for p in pfo], [t.role.value for t in hp_tracks])
+            _, (p_lab, h_lab) = _codes(pset.labels, [t.label for t in hp_tracks])
+            same_role = p_role[:, None] == h_role[None, :]
+            same_label = p_lab[:, None] == h_lab[None, :]
             compat = (
                 cfg.parent_geom_w * geom + cfg.parent_role_w * same_role + cfg.parent_label_w * same_label
             )
@@ -1304,22 +1307,40 @@ def _collect(block: _Block, decisions: dict[int, _Decision]) -> None:
     ids, G, S = block.ids, block.gate, block.score
     valid = (G == AssocGate.LOST) | (G == AssocGate.PASSED)
     best = _RANK[G].argmax(axis=1) if ids else None
+    assigned = block.assigned
+    # a row's runner-up: its best valid pair other than the assigned one, ties to the smaller node id
+    # (columns are in node-id order, and argmax keeps the first of equal maxima)
+    rest = valid.copy()
+    hit = np.flatnonzero(assigned >= 0)
+    rest[hit, assigned[hit]] = False
+    has_ru = rest.any(axis=1)
+    ru = np.where(rest, S, -np.inf).argmax(axis=1) if ids else None
+    exact = bool(np.isfinite(S[rest]).all())
+    shared: dict[bytes, list[str]] = {}  # rows with the same competitors share one list
+    competes = block.competes
     for r, i in enumerate(block.rows.tolist()):
         dec = decisions[int(block.ob.det[i])]
-        dec.competitors.append([ids[j] for j in np.flatnonzero(block.competes[r]).tolist()])
+        key = competes[r].tobytes()
+        comp = shared.get(key)
+        if comp is None:
+            comp = shared[key] = [ids[j] for j in np.flatnonzero(competes[r]).tolist()]
+        dec.competitors.append(comp)
         if best is not None:
             g = AssocGate(int(G[r, best[r]]))
             dec.gates.append((_GATE_RANK[g], -block.stage, g))
-        a = int(block.assigned[r])
-        order = sorted(
-            (j for j in np.flatnonzero(valid[r]).tolist() if j != a), key=lambda j: (-float(S[r, j]), ids[j])
-        )
+        a = int(assigned[r])
+        if not has_ru[r]:
+            j0 = -1
+        elif exact and ru is not None:
+            j0 = int(ru[r])
+        else:
+            j0 = min(np.flatnonzero(rest[r]).tolist(), key=lambda j: (-float(S[r, j]), ids[j]))
         if a >= 0:
             dec.node_id, dec.stage, dec.score = ids[a], block.stage, float(S[r, a])
-            if order:
-                dec.runner_up, dec.runner_up_score = ids[order[0]], float(S[r, order[0]])
-        elif order:
-            dec.lost.append((block.stage, float(S[r, order[0]]), ids[order[0]]))
+            if j0 >= 0:
+                dec.runner_up, dec.runner_up_score = ids[j0], float(S[r, j0])
+        elif j0 >= 0:
+            dec.lost.append((block.stage, float(S[r, j0]), ids[j0]))
 
 
 def _run(
@@ -1414,6 +1435,7 @@ def associate(state: MapState, fin: FrameInput, rec: FrameRecords) -> None:
     if state.cfg.log_association:
         rec.assoc_blocks.extend(b.message() for b in blocks)
     ledger = state.competition
+    unions: dict[tuple[int, ...], tuple[list[str], np.ndarray]] = {}  # observations sharing competitors
     for fo in fos:
         o = _obs(fo)
         det = int(o.det_id)
@@ -1458,7 +1480,11 @@ def associate(state: MapState, fin: FrameInput, rec: FrameRecords) -> None:
             )
         )
         # MapState.note_competition, batched: one count per unordered pair and observation, in key order
-        me = track.node_id
-        others = sorted(set().union(*dec.competitors))
-        ledger.bump([(x, me) for x in others if x < me] + [(me, x) for x in others if x > me])
+        key = tuple(map(id, dec.competitors))  # the lists live until the frame ends: ids are unique
+        hit = unions.get(key)
+        if hit is None:
+            comp = dec.competitors
+            others = comp[0] if len(comp) == 1 else sorted(set().union(*comp))
+            hit = unions[key] = (others, ledger.codes(others))
+        ledger.bump_node(track.node_id, *hit)
     idx.dirty.update(state.frame_matches.values())

@@ -7,7 +7,9 @@ frame, which the stage turns into log messages.
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,22 +36,112 @@ from fslam.msgs import (
 __all__ = ["BacklogEntry", "FrameInput", "FrameRecords", "MapState", "PairLedger", "RemoteTemplate"]
 
 
+_LOW = (1 << 32) - 1  # a pending pair is code(a) << 32 | code(b)
+
+
 class PairLedger(dict[tuple[str, str], int]):
     """Counts per unordered node pair (keys ``(a, b)`` with ``a < b``), indexed by node.
 
     A plain dict (insertion order, equality, ``repr``) that also knows each node's keys, so that a
     merge or a deletion rewrites one node's pairs without scanning the whole ledger. Keys are set with
     ``ledger[key] = n`` and removed with ``pop`` or ``del``; the other dict mutators are not used.
+
+    Bumps are buffered: association adds a few thousand pairs per frame, mostly pairs it counted in
+    the frames before, while the ledger is read only at keyframes (consolidation, deletions). A bump
+    appends integer pair codes and turns the ledger into a :class:`_PendingLedger`, whose first read
+    or write adds them in (the same counts, and the same insertion order of new keys, as one-by-one
+    bumps) and turns it back; so reads of a ledger without pending bumps stay plain dict reads.
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__()
         self._by_node: dict[str, set[tuple[str, str]]] = {}
+        self._code: dict[str, int] = {}
+        self._names: list[str] = []
+        self._pend: list[np.ndarray] = []
         for k, v in dict(*args, **kwargs).items():
             self[k] = v
 
+    # ---- the buffer -------------------------------------------------------------------------------
+    def _code_of(self, node_id: str) -> int:
+        d = self.__dict__
+        code = d.setdefault("_code", {})
+        c = code.get(node_id)
+        if c is None:
+            names = d.setdefault("_names", [])
+            c = code[node_id] = len(names)
+            names.append(node_id)
+        return int(c)
+
+    def codes(self, node_ids: list[str]) -> np.ndarray:
+        """Integer codes of node ids (int64; new ids get the next codes)."""
+        get = self.__dict__.setdefault("_code", {}).get
+        out = [get(n) for n in node_ids]
+        if None in out:
+            out = [self._code_of(n) for n in node_ids]
+        return np.array(out, dtype=np.int64)
+
+    def _flush(self) -> None:
+        pend = self.__dict__.get("_pend")
+        if not pend:
+            if type(self) is _PendingLedger:  # e.g. a copy made while bumps were pending
+                self.__class__ = PairLedger
+            return
+        # tuple keys from bump, coded now in one pass; code arrays from bump_node as they are
+        parts = [p if isinstance(p, np.ndarray) else self._pairs(p) for p in pend]
+        pend.clear()  # in place: a copy of the state taken before this read holds the same list
+        self.__class__ = PairLedger
+        uniq, first, counts = np.unique(np.concatenate(parts), return_index=True, return_counts=True)
+        order = np.argsort(first, kind="stable")  # new keys enter in the order of their first bump
+        names = self.__dict__["_names"]
+        by = self.__dict__.setdefault("_by_node", {})
+        get, put = super().get, dict.__setitem__
+        for k, c in zip(uniq[order].tolist(), counts[order].tolist(), strict=True):
+            key = (names[k >> 32], names[k & _LOW])
+            n = get(key)
+            if n is None:
+                by.setdefault(key[0], set()).add(key)
+                by.setdefault(key[1], set()).add(key)
+                put(self, key, c)
+            else:
+                put(self, key, n + c)
+
+    def _pairs(self, keys: list[tuple[str, str]]) -> np.ndarray:
+        c = self.codes([x for key in keys for x in key])
+        return (c[0::2] << 32) | c[1::2]
+
+    def bump(self, keys: list[tuple[str, str]]) -> None:
+        """Add one to the count of each key (keys in ``(a, b)``, ``a < b`` form)."""
+        if keys:
+            self.__dict__.setdefault("_pend", []).append(list(keys))
+            self.__class__ = _PendingLedger
+
+    def bump_node(self, node_id: str, others: list[str], codes: np.ndarray | None = None) -> None:
+        """Add one to the pair of ``node_id`` with each of ``others`` (sorted, distinct; itself skipped).
+
+        ``codes`` are ``others``' :meth:`codes`, when the caller has them. The same counts as
+        :meth:`bump` of those pairs in key order.
+        """
+        i = bisect_left(others, node_id)
+        j = i + 1 if i < len(others) and others[i] == node_id else i
+        c = self.codes(others) if codes is None else codes
+        me = self._code_of(node_id)
+        pend = self.__dict__.setdefault("_pend", [])
+        if i:
+            pend.append((c[:i] << 32) | me)
+        if j < len(others):
+            pend.append((me << 32) | c[j:])
+        if pend:
+            self.__class__ = _PendingLedger
+
+    def __reduce_ex__(self, protocol: Any) -> Any:
+        self._flush()  # pickle and copy see the counts and a plain ledger
+        return super().__reduce_ex__(protocol)
+
+    # ---- the dict, flushed first ------------------------------------------------------------------
     def __setitem__(self, key: tuple[str, str], value: int) -> None:
-        if key not in self:
+        self._flush()
+        if not super().__contains__(key):
             by = self.__dict__.setdefault("_by_node", {})
             by.setdefault(key[0], set()).add(key)
             by.setdefault(key[1], set()).add(key)
@@ -65,6 +157,7 @@ class PairLedger(dict[tuple[str, str], int]):
                     del by[n]
 
     def __delitem__(self, key: tuple[str, str]) -> None:
+        self._flush()
         super().__delitem__(key)
         self._unindex(key)
 
@@ -72,7 +165,8 @@ class PairLedger(dict[tuple[str, str], int]):
 
     def pop(self, key: tuple[str, str], default: Any = _MISSING) -> Any:  # type: ignore[override]
         """``dict.pop`` that keeps the node index."""
-        if key in self:
+        self._flush()
+        if super().__contains__(key):
             value = super().pop(key)
             self._unindex(key)
             return value
@@ -80,22 +174,75 @@ class PairLedger(dict[tuple[str, str], int]):
             raise KeyError(key)
         return default
 
-    def bump(self, keys: list[tuple[str, str]]) -> None:
-        """Add one to the count of each key (the hot path of association's ledger update)."""
-        get, put = self.get, dict.__setitem__
-        by = self.__dict__.setdefault("_by_node", {})
-        for key in keys:
-            n = get(key)
-            if n is None:
-                by.setdefault(key[0], set()).add(key)
-                by.setdefault(key[1], set()).add(key)
-                put(self, key, 1)
-            else:
-                put(self, key, n + 1)
-
     def keys_of(self, node_id: str) -> list[tuple[str, str]]:
         """The keys that name ``node_id``, in key order."""
+        self._flush()
         return sorted(self.__dict__.get("_by_node", {}).get(node_id, ()))
+
+
+class _PendingLedger(PairLedger):
+    """A :class:`PairLedger` with pending bumps: every read adds them in first, and it becomes plain."""
+
+    def __getitem__(self, key: tuple[str, str]) -> int:
+        self._flush()
+        return dict.__getitem__(self, key)
+
+    def get(self, key: tuple[str, str], default: Any = None) -> Any:
+        """``dict.get``."""
+        self._flush()
+        return dict.get(self, key, default)
+
+    def __contains__(self, key: object) -> bool:
+        self._flush()
+        return dict.__contains__(self, key)
+
+    def __iter__(self) -> Iterator[tuple[str, str]]:
+        self._flush()
+        return dict.__iter__(self)
+
+    def __reversed__(self) -> Iterator[tuple[str, str]]:
+        self._flush()
+        return dict.__reversed__(self)
+
+    def __len__(self) -> int:
+        self._flush()
+        return dict.__len__(self)
+
+    def keys(self) -> Any:
+        """``dict.keys``."""
+        self._flush()
+        return dict.keys(self)
+
+    def values(self) -> Any:
+        """``dict.values``."""
+        self._flush()
+        return dict.values(self)
+
+    def items(self) -> Any:
+        """``dict.items``."""
+        self._flush()
+        return dict.items(self)
+
+    def copy(self) -> dict[tuple[str, str], int]:
+        """``dict.copy``."""
+        self._flush()
+        return dict.copy(self)
+
+    def __eq__(self, other: object) -> bool:
+        self._flush()
+        if isinstance(other, PairLedger):
+            other._flush()
+        return dict.__eq__(self, other)
+
+    def __ne__(self, other: object) -> bool:
+        eq = self.__eq__(other)
+        return eq if eq is NotImplemented else not eq
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        self._flush()
+        return dict.__repr__(self)
 
 
 @dataclass
