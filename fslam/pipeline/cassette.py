@@ -16,7 +16,7 @@ scrubbed from everything stored.
 from __future__ import annotations
 
 import enum
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -60,24 +60,75 @@ class CassetteConfig:
 class Cassette:
     """The external-call cache of one run.
 
+    Recorded entries are given up front (``entries``) or, in a replay that streams the parent log,
+    loaded frame by frame with :meth:`load` and dropped with :meth:`forget_before` once they fall
+    behind; an entry is released as soon as a call uses it. A streaming cassette has a ``census``
+    for its misses: it returns the frames at which the log recorded a key, by occurrence, so that a
+    miss can still say whether the request was never recorded, recorded fewer times, or recorded at
+    a frame outside the loaded window.
+
     Args:
         mode: ``replay``, ``record`` or ``fill`` (not ``auto``).
         entries: Recorded entries (from the parent log) to serve from.
         secrets: Secret values to scrub from anything stored.
+        census: For a streaming cassette: ``key -> {occurrence: frame}`` over the whole log.
     """
 
     def __init__(
-        self, mode: CassetteMode, entries: Iterable[CassetteEntry] = (), secrets: Iterable[str] = ()
+        self,
+        mode: CassetteMode,
+        entries: Iterable[CassetteEntry] = (),
+        secrets: Iterable[str] = (),
+        *,
+        census: Callable[[str], Mapping[int, int]] | None = None,
     ) -> None:
         if mode is CassetteMode.AUTO:
             raise PipelineError("cassette mode 'auto' must be resolved to replay, record or fill")
         self.mode = mode
-        self._recorded: dict[str, dict[int, CassetteEntry]] = defaultdict(dict)
+        self._recorded: dict[str, dict[int, CassetteEntry]] = {}
         for e in entries:
-            self._recorded[e.key][e.occurrence] = e
+            self._recorded.setdefault(e.key, {})[e.occurrence] = e
+        self._counts = {k: len(v) for k, v in self._recorded.items()}  # of the entries given up front
+        self._loaded: deque[tuple[int, str, int]] = deque()  # (frame, key, occurrence) in load order
+        self._census = census
         self._seen: dict[str, int] = defaultdict(int)
         self._secrets = {s for s in secrets if s}
         self._pending: dict[str, list[CassetteEntry]] = defaultdict(list)
+
+    def load(self, frame: int, entries: Iterable[CassetteEntry]) -> None:
+        """Add the entries the log recorded at ``frame`` (a streaming replay loads them ahead of use)."""
+        for e in entries:
+            self._recorded.setdefault(e.key, {})[e.occurrence] = e
+            self._loaded.append((frame, e.key, e.occurrence))
+
+    def forget_before(self, frame: int) -> None:
+        """Drop the loaded entries recorded before ``frame`` that no call has used."""
+        while self._loaded and self._loaded[0][0] < frame:
+            _, key, occurrence = self._loaded.popleft()
+            held = self._recorded.get(key)
+            if held is not None:
+                held.pop(occurrence, None)
+                if not held:
+                    del self._recorded[key]
+
+    def held(self) -> int:
+        """Recorded entries currently held (loaded or given, not yet used or forgotten)."""
+        return sum(len(v) for v in self._recorded.values())
+
+    def _miss_reason(self, key: str, occurrence: int, frame: int) -> str:
+        if self._census is None:
+            have, at = self._counts.get(key, 0), None
+        else:
+            frames = self._census(key)
+            have, at = len(frames), frames.get(occurrence)
+        if have == 0:
+            return "the log has no such request"
+        if at is None:
+            return f"the log holds this request {have} time(s) and this is call {occurrence + 1}"
+        return (
+            f"the log holds call {occurrence + 1} of this request at frame {at}, outside the frames a "
+            "streaming replay keeps loaded around this one (the replay asks for it out of the recorded order)"
+        )
 
     def add_secret(self, value: str) -> None:
         """Register a secret value (e.g. an API key read from the environment) to scrub."""
@@ -117,16 +168,14 @@ class Cassette:
         key = request_key(service, request_json)
         occurrence = self._seen[key]
         self._seen[key] += 1
-        recorded = self._recorded.get(key, {}).get(occurrence)
+        held = self._recorded.get(key)
+        recorded = None if held is None else held.pop(occurrence, None)  # each occurrence is used once
+        if held is not None and not held:
+            del self._recorded[key]
         if self.mode is not CassetteMode.RECORD and recorded is not None:
             entry = recorded
         elif self.mode is CassetteMode.REPLAY:
-            have = len(self._recorded.get(key, {}))
-            why = (
-                "the log has no such request"
-                if have == 0
-                else f"the log holds this request {have} time(s) and this is call {occurrence + 1}"
-            )
+            why = self._miss_reason(key, occurrence, frame)
             raise CassetteMissError(
                 f"stage '{stage}', frame {frame}: cassette miss for {service} key {key} ({why}); "
                 "replay with --cassette fill and a configured backend, or re-record"

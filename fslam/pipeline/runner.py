@@ -514,14 +514,9 @@ def replay(
     )
     found: list[DamagedChunk] = []
     on_damaged = found.append if skip_damaged else None
-    entries = [
-        e
-        for s in rerun
-        for rec in parent.read_topic(f"/{s.name}/cassette", on_damaged=on_damaged)
-        for e in rec.entries
-    ]
-    cassette_damage = list(found)  # the frames of a lost cassette record are skipped too
-    cassette = Cassette(mode, entries, secrets=_secrets_of(cfg))
+    tape = _CassetteTape(parent, [f"/{s.name}/cassette" for s in rerun], found if skip_damaged else None)
+    cassette = Cassette(mode, secrets=_secrets_of(cfg), census=tape.census)
+    tape.cassette = cassette
     read_topics = {FRAME_TOPIC}
     kept_outputs = {SENSOR_TOPIC, *source_spec.outputs, *[t for s in kept for t in s.outputs]}
     for s in rerun:
@@ -547,7 +542,9 @@ def replay(
         finish_inputs: dict[str, Any] = {}
         finish_damaged = False
         for bundle in _frames(parent, read_topics, total, on_damaged):
-            damaged = bundle.damaged or any(d.covers(bundle.stamp_ns) for d in cassette_damage)
+            tape.advance(bundle.frame)
+            # the frames of a lost cassette record are skipped too
+            damaged = bundle.damaged or any(d.covers(bundle.stamp_ns) for d in tape.damage)
             available = {t: m for t, m in bundle.messages.items() if t != FRAME_TOPIC}
             if FRAME_TOPIC not in bundle.messages and not damaged:  # the parent's end-of-run step
                 finish_inputs = available
@@ -576,6 +573,7 @@ def replay(
         else:
             finish_damaged = False
         if last_stamp is not None and not finish_damaged:
+            tape.advance(total if skip_damaged and total is not None else n)
             engine.finish(total if skip_damaged and total is not None else n, last_stamp, finish_inputs)
             end[END_FINISH_FRAME] = str(total if skip_damaged and total is not None else n)
     except KeyboardInterrupt:
@@ -600,6 +598,70 @@ def replay(
     writer.close({"frames": str(len(done)) if skip_damaged else str(n), "status": status.value, **end})
     wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(out_path, n, status, stages, wall)
+
+
+#: Frames of cassette records a streaming replay loads ahead of the frame it steps, and how long an
+#: entry no call has used is kept after the frame it was recorded at (docs/replay.md, "Memory").
+CASSETTE_AHEAD_FRAMES = 8
+CASSETTE_BEHIND_FRAMES = 64
+
+
+class _CassetteTape:
+    """The parent's ``/<stage>/cassette`` records of the recomputed stages, read in step with the frames.
+
+    Entries are recorded at the frame whose call used them, so a replay that asks what the recording
+    asked finds each entry at its own frame; the tape loads records up to
+    :data:`CASSETTE_AHEAD_FRAMES` ahead of the frame being stepped into the cassette and makes it
+    forget unused ones :data:`CASSETTE_BEHIND_FRAMES` after their frame, so memory does not grow with
+    the length of the log. Reading ahead also reports a damaged cassette chunk (with ``found``, a
+    ``--skip-damaged`` list) before the frames it covers are stepped.
+    """
+
+    def __init__(self, parent: Log, topics: Sequence[str], found: list[DamagedChunk] | None) -> None:
+        self.parent = parent
+        self.topics = list(topics)
+        self.damage: list[DamagedChunk] = []
+        self.cassette: Cassette | None = None
+        self._found = found
+        self._bundles = parent.iter_frames(self.topics, on_damaged=self._seen if found is not None else None)
+        self._next: FrameBundle | None = None
+        self._done = False
+
+    def _seen(self, chunk: DamagedChunk) -> None:
+        self.damage.append(chunk)
+        if self._found is not None:
+            self._found.append(chunk)
+
+    def advance(self, frame: int) -> None:
+        """Load the records of frames up to ``frame`` + the look-ahead; forget those far behind ``frame``."""
+        cassette = self.cassette
+        if cassette is None:
+            raise PipelineError("the cassette tape has no cassette")
+        cassette.forget_before(frame - CASSETTE_BEHIND_FRAMES)
+        limit = frame + CASSETTE_AHEAD_FRAMES
+        while not self._done:
+            if self._next is None:
+                self._next = next(self._bundles, None)
+                if self._next is None:
+                    self._done = True
+                    break
+            if self._next.frame > limit:
+                break
+            bundle, self._next = self._next, None
+            for topic in self.topics:
+                rec = bundle.messages.get(topic)
+                if rec is not None:
+                    cassette.load(bundle.frame, rec.entries)
+
+    def census(self, key: str) -> dict[int, int]:
+        """``{occurrence: frame}`` of every entry of ``key`` in the log (a full streaming pass; for misses)."""
+        out: dict[int, int] = {}
+        for bundle in self.parent.iter_frames(self.topics, on_damaged=lambda _chunk: None):
+            for rec in bundle.messages.values():
+                for e in rec.entries:
+                    if e.key == key:
+                        out.setdefault(e.occurrence, bundle.frame)
+        return out
 
 
 def _physical(log: Log, logical: str) -> list[str]:
