@@ -192,11 +192,17 @@ class CameraIntrinsics(Value):
 
 @dataclass(frozen=True, eq=False)
 class Mask(Value):
-    """A lossless binary mask at full image resolution, bit-packed row-major (``numpy.packbits``)."""
+    """A lossless binary mask at full image resolution, bit-packed row-major (``numpy.packbits``).
+
+    In the log ``bits`` is zstd-compressed (``bits_zstd``, a compact field of the codec); decoding
+    gives back the packed bytes exactly.
+    """
 
     height: int
     width: int
     bits: bytes
+
+    compact_fields = ("bits",)  # not a field: stored zstd-compressed by the codec
 
     @staticmethod
     def from_bool(mask: np.ndarray) -> Mask:

@@ -23,8 +23,11 @@ nested dataclass            its own message ``fslam.<Name>``
 ``X | None``                proto3 ``optional`` / message presence
 =========================  =====================================================
 
-An array field named in the class attribute ``compact_fields`` (a tuple of field names, e.g. the
-label images of the ground-truth masks) is written as ``fslam.CompactArray``: the fields of ``fslam.Array`` (same numbers, so an ``Array``
+Fields named in the class attribute ``compact_fields`` (a tuple of field names) are stored compactly.
+A ``bytes`` field (the bit-packed detection masks) keeps its field number, left empty, and is
+written zstd-compressed in an extra field ``<name>_zstd`` numbered after every declared field; a
+decoder reads the extra field when it is set and the original one otherwise (an older schema
+version). An array field (the label images of the ground-truth masks) is written as ``fslam.CompactArray``: the fields of ``fslam.Array`` (same numbers, so an ``Array``
 written by an older schema version parses as a raw ``CompactArray``) plus ``stored_dtype`` (integer
 arrays are stored as the smallest unsigned dtype that holds them, when they have no negative values)
 and ``codec`` (``zstd``, or empty for raw data). Decoding gives back the declared dtype, shape and
@@ -54,6 +57,7 @@ _ARRAY_NAME = "Array"
 _COMPACT_NAME = "CompactArray"
 
 _ZSTD_LEVEL = 3
+_MAX_COMPACT_BYTES = 1 << 31  # a sanity bound on a compact bytes field's declared size
 
 _FDP = descriptor_pb2.FieldDescriptorProto
 _SCALARS: dict[type, int] = {
@@ -81,7 +85,7 @@ class _FieldPlan:
     optional: bool
     py_type: Any  # scalar type, enum class, or dataclass type
     fixed_len: int | None  # for fixed-size tuples
-    compact: bool = False  # an array stored as fslam.CompactArray
+    compact: bool = False  # an array stored as fslam.CompactArray, or bytes stored zstd-compressed
 
 
 def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
@@ -132,10 +136,17 @@ def _plan_fields(cls: type) -> list[_FieldPlan]:
                 raise MessageError(f"{where}: an optional tuple is not supported; use an empty tuple")
         kind, py_type = _classify(tp, where)
         compact = f.name in compact_fields
-        if compact and kind is not _Kind.ARRAY:
-            raise MessageError(f"{where}: only numpy array fields can be compact")
+        plain_bytes = kind is _Kind.SCALAR and py_type is bytes and not repeated and not optional
+        if compact and kind is not _Kind.ARRAY and not plain_bytes:
+            raise MessageError(f"{where}: only numpy array and (non-optional) bytes fields can be compact")
         plans.append(_FieldPlan(f.name, number, kind, repeated, optional, py_type, fixed_len, compact))
     return plans
+
+
+def _compact_bytes_fields(plans: list[_FieldPlan]) -> list[tuple[str, int]]:
+    """(wire name, number) of the zstd field of every compact bytes field, after the declared ones."""
+    names = [p.name for p in plans if p.compact and p.kind is _Kind.SCALAR]
+    return [(f"{n}_zstd", len(plans) + i + 1) for i, n in enumerate(names)]
 
 
 def _array_file() -> descriptor_pb2.FileDescriptorProto:
@@ -219,6 +230,8 @@ class _Registry:
                 fd.proto3_optional = True
                 fd.oneof_index = len(msg.oneof_decl)
                 msg.oneof_decl.add(name=f"_{p.name}")
+        for wire_name, number in _compact_bytes_fields(plans):
+            msg.field.add(name=wire_name, number=number, type=_FDP.TYPE_BYTES, label=_FDP.LABEL_OPTIONAL)
         unique_deps = sorted(set(deps))
         fdp.dependency.extend(unique_deps)
         self.pool.Add(fdp)
@@ -382,6 +395,28 @@ def _compact_from_pb(sub: Any) -> np.ndarray:
     return arr.reshape(shape)
 
 
+def _zstd_bytes(v: Any) -> bytes:
+    if not isinstance(v, bytes):
+        raise TypeError(f"expected bytes, got {type(v).__name__}")
+    if not v:
+        return b""
+    import zstandard
+
+    return zstandard.ZstdCompressor(level=_ZSTD_LEVEL, write_content_size=True).compress(v)
+
+
+def _unzstd_bytes(data: bytes, where: str) -> bytes:
+    import zstandard
+
+    try:
+        params = zstandard.get_frame_parameters(data)
+        if params.content_size <= 0 or params.content_size > _MAX_COMPACT_BYTES:
+            raise MessageError(f"{where}: compressed bytes declare no usable size ({params.content_size})")
+        return zstandard.ZstdDecompressor().decompress(data)
+    except zstandard.ZstdError as exc:
+        raise MessageError(f"{where}: {exc}") from None
+
+
 def _as_bool(v: Any) -> bool:
     if isinstance(v, (bool, np.bool_)):
         return bool(v)
@@ -399,6 +434,8 @@ def _generate(cls: type, plans: list[_FieldPlan]) -> tuple[Callable[[Any, Any], 
         "_arr": _array_from_pb,
         "_carr_fill": _compact_to_pb,
         "_carr": _compact_from_pb,
+        "_zb": _zstd_bytes,
+        "_unzb": _unzstd_bytes,
         "MessageError": MessageError,
     }
     fill = ["def fill(pb, o):"]
@@ -445,6 +482,11 @@ def _generate(cls: type, plans: list[_FieldPlan]) -> tuple[Callable[[Any, Any], 
                 fill.append("    for x in v:")
                 fill.append(f"        F_{n}(add(), x)")
                 read.append(f"    d['{n}'] = tuple([R_{n}(x) for x in pb.{n}])")
+            continue
+        if p.kind is _Kind.SCALAR and p.compact:
+            fill.append(f"    pb.{n}_zstd = _zb(v)")
+            read.append(f"    z = pb.{n}_zstd")
+            read.append(f"    d['{n}'] = _unzb(z, '{where}') if z else pb.{n}")
             continue
         if p.kind is _Kind.SCALAR:
             conv = {float: "float(v)", int: "_index(v)", bool: "_bool(v)"}.get(p.py_type, "v")

@@ -195,10 +195,13 @@ class RemoteHint(Value):
     evidence: float
 
 
-@message(version=1)
+@message(version=2)
 @dataclass(frozen=True, eq=False)
 class DetectionSet(Value):
     """All detections of a frame with their relation hints.
+
+    v2 stores each mask's packed bits zstd-compressed (``fslam.Mask.bits_zstd``); v1 logs, with raw
+    ``bits``, decode to the same masks.
 
     Attributes:
         image_width: Width of the image the boxes and masks refer to.

@@ -109,3 +109,68 @@ def test_corrupt_compressed_data_is_a_message_error() -> None:
 def test_ground_truth_masks_are_at_schema_version_2() -> None:
     """The layout change is versioned."""
     assert msgs.schema_version(msgs.GroundTruthMasks) == 2
+
+
+@dataclass(frozen=True, eq=False)
+class MaskV1:
+    """The v1 wire layout of ``fslam.Mask``: raw packed bits in field 3."""
+
+    height: int
+    width: int
+    bits: bytes
+
+
+def _mask(seed: int = 0, h: int = 480, w: int = 640) -> msgs.Mask:
+    return msgs.Mask.from_bool(_labels(np.random.default_rng(seed), h, w, 3) == 2)
+
+
+def test_detection_masks_are_stored_compressed_and_decode_to_the_same_bits() -> None:
+    """A full-resolution mask is a few hundred bytes in the log (not 38.4 kB) and decodes bit for bit."""
+    m = _mask()
+    codec = msgs.codec_for(msgs.Mask)
+    pb = codec.to_pb(m)
+    assert pb.bits == b"" and len(pb.bits_zstd) < 2_000
+    back = codec.decode(codec.encode(m))
+    assert back.bits == m.bits and (back.height, back.width) == (480, 640)
+    assert np.array_equal(back.to_bool(), m.to_bool())
+
+
+def test_a_v1_mask_with_raw_bits_still_decodes() -> None:
+    """Mask bytes of the v1 layout (raw ``bits``) decode through the v2 codec unchanged."""
+    m = _mask(seed=2, h=37, w=53)
+    v1 = msgs.codec_for(MaskV1).encode(MaskV1(m.height, m.width, m.bits))
+    back = msgs.codec_for(msgs.Mask).decode(v1)
+    assert back.bits == m.bits and back.to_bool().shape == (37, 53)
+
+
+def test_detection_sets_are_at_schema_version_2() -> None:
+    """The mask layout change is versioned with the message that carries masks."""
+    assert msgs.schema_version(msgs.DetectionSet) == 2
+
+
+def test_corrupt_compressed_mask_bits_are_a_message_error() -> None:
+    """Damaged ``bits_zstd`` fails with a MessageError naming the field."""
+    codec = msgs.codec_for(msgs.Mask)
+    pb = codec.to_pb(_mask())
+    pb.bits_zstd = pb.bits_zstd[:6] + b"\xff" * 12
+    with pytest.raises(msgs.MessageError, match=r"Mask\.bits"):
+        codec.decode(pb.SerializeToString())
+
+
+def test_compact_fields_must_name_array_or_bytes_fields() -> None:
+    """Declaring a compact int field, or a missing field, is refused with the field named."""
+
+    @dataclass(frozen=True, eq=False)
+    class BadCompactInt:
+        n: int
+        compact_fields = ("n",)
+
+    @dataclass(frozen=True, eq=False)
+    class BadCompactName:
+        n: int
+        compact_fields = ("nope",)
+
+    with pytest.raises(msgs.MessageError, match=r"BadCompactInt\.n"):
+        msgs.codec_for(BadCompactInt)
+    with pytest.raises(msgs.MessageError, match="nope"):
+        msgs.codec_for(BadCompactName)
