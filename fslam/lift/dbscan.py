@@ -25,6 +25,9 @@ from scipy.spatial import cKDTree
 __all__ = ["DbscanBackend", "dbscan_labels"]
 
 
+_INDEX = np.int32
+
+
 class DbscanBackend(enum.StrEnum):
     """Implementation of the DBSCAN labels (both give the same labels)."""
 
@@ -51,33 +54,59 @@ def dbscan_labels(
     labels = np.full(n, -1, dtype=np.int64)
     if n == 0:
         return labels
-    pairs = cKDTree(points).query_pairs(eps, output_type="ndarray").astype(np.int64)
-    a, b = pairs[:, 0], pairs[:, 1]
-    counts = 1 + np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
-    core = counts >= min_samples
+    # Pairs (i < j) within eps; the point itself completes the count.
+    # int32 indices: what scipy's sparse graphs store, so no conversion copies further on.
+    pairs = np.ascontiguousarray(cKDTree(points).query_pairs(eps, output_type="ndarray").T, dtype=_INDEX)
+    a, b = pairs[0], pairs[1]
+    counts = np.bincount(a, minlength=n)
+    counts += np.bincount(b, minlength=n)
+    core = counts >= min_samples - 1
     if not core.any():
         return labels
-    both = core[a] & core[b]
-    # Core-core edges as a CSR matrix with sorted indices (one sort of packed keys, no COO pass).
-    key = np.sort(np.minimum(a[both], b[both]) * n + np.maximum(a[both], b[both]))
-    rows, cols = key // n, key % n
-    indptr = np.concatenate(([0], np.cumsum(np.bincount(rows, minlength=n))))
-    graph = csr_matrix((np.ones(key.size, np.int8), cols, indptr), shape=(n, n))
-    graph.has_sorted_indices = True
-    _, comp = connected_components(graph, directed=False)
+    core_a, core_b = core[a], core[b]
+    both = core_a & core_b
+    comp = _components(n, a[both], b[both])
     core_idx = np.flatnonzero(core)
     core_comp = comp[core_idx]
-    uniq, first = np.unique(core_comp, return_index=True)
-    rank = np.empty(int(comp.max()) + 1, dtype=np.int64)
-    rank[uniq[np.argsort(first)]] = np.arange(uniq.size)
-    labels[core_idx] = rank[core_comp]
-    to_b = core[a] & ~core[b]
-    to_a = core[b] & ~core[a]
+    labels[core_idx] = _rank_by_first(core_comp, int(comp.max()) + 1)
+    n_clusters = int(labels.max()) + 1
+    to_b = core_a & ~core_b
+    to_a = core_b & ~core_a
     border = np.concatenate([b[to_b], a[to_a]])
     if border.size:
-        m = uniq.size + 1
-        packed = np.sort(border * m + np.concatenate([labels[a[to_b]], labels[b[to_a]]]))
+        m = n_clusters + 1
+        packed = np.sort(border.astype(np.int64) * m + np.concatenate([labels[a[to_b]], labels[b[to_a]]]))
         pb = packed // m
-        first_of = np.concatenate(([True], pb[1:] != pb[:-1]))
+        first_of = np.empty(pb.size, dtype=bool)
+        first_of[0] = True
+        np.not_equal(pb[1:], pb[:-1], out=first_of[1:])
         labels[pb[first_of]] = packed[first_of] % m
     return labels
+
+
+def _components(n: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Connected-component id of each of n nodes under the undirected edges (rows[k], cols[k])."""
+    # CSR rows need only be grouped, not sorted within: a stable radix sort of 16-bit row ids when n
+    # allows it, else numpy's default sort.
+    order = np.argsort(rows.astype(np.uint16), kind="stable") if n <= 1 << 16 else np.argsort(rows)
+    indptr = np.zeros(n + 1, dtype=_INDEX)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    graph = csr_matrix((np.ones(rows.size, np.float64), cols[order], indptr), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _rank_by_first(ids: np.ndarray, n_ids: int) -> np.ndarray:
+    """Renumber ``ids`` 0, 1, … in the order of their first occurrence."""
+    seen = np.zeros(n_ids, dtype=bool)
+    seen[ids] = True
+    dense = np.cumsum(seen) - 1
+    out = dense[ids]
+    # Component ids that already appear in first-occurrence order (as scipy numbers them, by lowest
+    # node) renumber densely as above; anything else takes the general, sorting route.
+    running = np.maximum.accumulate(out)
+    if out[0] == 0 and bool((out[1:] <= running[:-1] + 1).all()):
+        return out
+    uniq, first = np.unique(ids, return_index=True)
+    rank = np.empty(n_ids, dtype=np.int64)
+    rank[uniq[np.argsort(first)]] = np.arange(uniq.size)
+    return rank[ids]

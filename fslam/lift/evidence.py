@@ -49,6 +49,18 @@ __all__ = [
 
 Box = tuple[float, float, float, float]
 
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], dtype=np.uint8)
+
+
+def _popcount(a: np.ndarray) -> int:
+    """Set bits of a uint8 array (``numpy.bitwise_count`` where numpy has it, else a byte table)."""
+    if _BITWISE_COUNT is not None:
+        return int(_BITWISE_COUNT(a).sum(dtype=np.int64))
+    return int(_POPCOUNT[a].sum(dtype=np.int64))
+
+
+_BITWISE_COUNT = getattr(np, "bitwise_count", None)
+
 
 @dataclass(frozen=True, eq=False)
 class MaskedDet:
@@ -87,14 +99,15 @@ class MaskedDet:
     ) -> MaskedDet:
         """From a bit-packed mask of a ``width`` × ``height`` image; only the bytes that hold set bits are
         unpacked."""
-        nonzero = bits != 0
-        b0 = int(nonzero.argmax())
-        if not nonzero[b0]:
+        set_bytes = np.flatnonzero(bits != 0)  # (a bool array: numpy's fast nonzero path)
+        if not set_bytes.size:
             return MaskedDet(det_id, label, role, score, box_xyxy, bits, np.zeros(0, np.int64), None)
-        b1 = bits.size - int(nonzero[::-1].argmax())
+        b0, b1 = int(set_bytes[0]), int(set_bytes[-1]) + 1
         pixels = np.flatnonzero(np.unpackbits(bits[b0:b1]).view(bool)) + 8 * b0
         if pixels[-1] >= width * height:  # set padding bits of a malformed mask
             pixels = pixels[pixels < width * height]
+            if not pixels.size:
+                return MaskedDet(det_id, label, role, score, box_xyxy, bits, np.zeros(0, np.int64), None)
         cols = pixels % width
         mbox = (float(cols.min()), float(pixels[0] // width), float(cols.max()), float(pixels[-1] // width))
         return MaskedDet(det_id, label, role, score, box_xyxy, bits, pixels, mbox)
@@ -103,6 +116,24 @@ class MaskedDet:
         """Which of these flat pixel indices are set in the mask."""
         shift = (7 - (pixels & 7)).astype(np.uint8)
         return ((self.bits[pixels >> 3] >> shift) & 1).astype(bool)
+
+    def overlap_count(self, child: MaskedDet) -> int:
+        """|m_child ∩ m_self| in pixels, from the AND of both packed masks (one byte per 8 pixels).
+
+        Only the bytes between the later first pixel and the earlier last pixel L of the two masks can
+        hold a common pixel; bits after L in L's byte are masked off (they can only be padding bits of
+        a malformed mask, never a pixel of both).
+        """
+        if not child.pixels.size or not self.pixels.size:
+            return 0
+        last = min(int(child.pixels[-1]), int(self.pixels[-1]))
+        lo = max(int(child.pixels[0]), int(self.pixels[0])) >> 3
+        hi = (last >> 3) + 1
+        if lo >= hi:
+            return 0
+        both = np.bitwise_and(child.bits[lo:hi], self.bits[lo:hi])
+        both[-1] &= np.uint8((0xFF << (7 - (last & 7))) & 0xFF)
+        return _popcount(both)
 
     @property
     def area(self) -> int:
@@ -135,7 +166,7 @@ def mask_overlap(child: MaskedDet, parent: MaskedDet) -> int:
         or not boxes_overlap(child.mask_box, parent.mask_box)
     ):
         return 0
-    return int(np.count_nonzero(parent.contains(child.pixels)))
+    return parent.overlap_count(child)
 
 
 def assign_strength(selected: bool, status: RelationStatus, cfg: LiftConfig) -> float:
@@ -187,10 +218,11 @@ def frame_evidence(
     fits = ((roles[:, None] == 1) & (roles[None, :] == 0)) | ((roles[:, None] == 2) & (roles[None, :] < 2))
     names = sorted({d.label for d in dets})
     lab = np.array([names.index(d.label) for d in dets])
-    allowed_rows = {
-        (d.label, d.role): np.array([name in structure.allowed_parents(d.label, d.role) for name in names])
-        for d in dets
-    }
+    allowed_rows = {}
+    for d in dets:
+        if (d.label, d.role) not in allowed_rows:
+            allowed = structure.allowed_parents(d.label, d.role)
+            allowed_rows[(d.label, d.role)] = np.array([name in allowed for name in names], dtype=bool)
     gates = np.stack([allowed_rows[(d.label, d.role)][lab] for d in dets])
     boxes = np.array([d.box_xyxy for d in dets], dtype=np.float64)
     mboxes = np.array(
@@ -213,7 +245,7 @@ def frame_evidence(
         if kind is None:
             continue
         gate = int(gates[ci, pi])
-        inter = int(np.count_nonzero(p.contains(c.pixels))) if mask_ov[ci, pi] else 0
+        inter = p.overlap_count(c) if mask_ov[ci, pi] else 0
         if inter == 0 and not box_ov[ci, pi]:
             continue
         overlap = inter / c.area if c.area else 0.0

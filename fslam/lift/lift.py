@@ -106,8 +106,11 @@ def _owner(
     labels: dict[int, str],
     structure: FrameStructure,
     cfg: LiftConfig,
+    contexts: dict[tuple[str, Role], OwnerContext],
 ) -> OwnerContext:
-    base = structure.owner_context(d.label, d.role)
+    base = contexts.get((d.label, d.role))
+    if base is None:
+        base = contexts[(d.label, d.role)] = structure.owner_context(d.label, d.role)
     if d.role is not Role.U:
         return base
     ou = _best_strong(own, EdgeType.OU, cfg)
@@ -141,6 +144,16 @@ def _subtype(
     if e is not None:
         return f"{d.label}@{labels[e.parent_det]}", e.assign_strength, labels[e.parent_det]
     return "", 0.0, ""
+
+
+def _allowed(
+    cache: dict[tuple[str, Role], tuple[str, ...]], structure: FrameStructure, d: MaskedDet
+) -> tuple[str, ...]:
+    """The sorted allowed parent labels of a detection's (label, role), computed once per frame."""
+    got = cache.get((d.label, d.role))
+    if got is None:
+        got = cache[(d.label, d.role)] = tuple(sorted(structure.allowed_parents(d.label, d.role)))
+    return got
 
 
 def _f3(v: np.ndarray) -> tuple[float, float, float]:
@@ -191,7 +204,7 @@ def lift_frame(
     linked = {i for h in detections.relations if h.selected for i in (h.child_det, h.parent_det)}
 
     dropped: list[DroppedDetection] = []
-    kept: list[tuple[Detection, MaskedDet, Support]] = []
+    kept: list[tuple[Detection, MaskedDet, Support, bool]] = []
     for det in detections.detections:
         label = normalize_label(det.label)
         if label in skip:
@@ -214,9 +227,9 @@ def lift_frame(
                 )
             )
             continue
-        kept.append((det, md, support))
+        kept.append((det, md, support, border))
 
-    masked = [md for _, md, _ in kept]
+    masked = [md for _, md, _, _ in kept]
     labels = {md.det_id: md.label for md in masked}
     evidence = frame_evidence(masked, detections.relations, structure, cfg)
     by_child: dict[int, list[RelationEvidence]] = {}
@@ -225,11 +238,13 @@ def lift_frame(
     parents = parents_of(evidence, cfg)
     image_area = float(img_w * img_h)
 
+    contexts: dict[tuple[str, Role], OwnerContext] = {}
     observations: list[NodeObservation] = []
-    for det, md, sup in kept:
+    allowed: dict[tuple[str, Role], tuple[str, ...]] = {}
+    for det, md, sup, border in kept:
         pts = sup.points
         own = by_child.get(md.det_id, [])
-        owner = _owner(md, own, labels, structure, cfg)
+        owner = _owner(md, own, labels, structure, cfg, contexts)
         subtype, subtype_conf, owner_label = _subtype(md, by_child, labels)
         local, strong = parents.get(md.det_id, ([], []))
         sample = np.ascontiguousarray(voxel_downsample(pts, cfg.voxel_m, cfg.max_points), dtype=np.float32)
@@ -241,7 +256,7 @@ def lift_frame(
                 role=md.role,
                 score=md.score,
                 box_xyxy=det.box_xyxy,
-                touches_border=touches_border(det.box_xyxy, img_w, img_h, cfg.border_margin_px),
+                touches_border=border,
                 mask_area_px=md.area,
                 n_points_valid=sup.n_valid,
                 n_points=len(pts),
@@ -253,7 +268,7 @@ def lift_frame(
                 view_score=md.score * sup.mean_confidence * md.area / image_area,
                 iqr_filtered=sup.iqr_filtered,
                 dbscan_applied=sup.dbscan_applied,
-                allowed_parents=tuple(sorted(structure.allowed_parents(md.label, md.role))),
+                allowed_parents=_allowed(allowed, structure, md),
                 preferred_parents=owner.preferred,
                 fallback_parents=owner.fallback,
                 preferred_parent_role=owner.preferred_role,

@@ -160,7 +160,8 @@ class FrameStructure:
     def from_json(result_json: str, *, skip_labels: Iterable[str] = ()) -> FrameStructure:
         """Parse a ``FrameResult``'s canonical JSON (``present``, ``remote_relation_candidates``).
 
-        Results are memoised per (JSON, skip labels): consecutive frames usually share the hierarchy.
+        Results are memoised per (JSON, skip labels), and per parsed hierarchy (``present`` and the
+        remote candidates): consecutive frames usually share it.
 
         Raises:
             LiftError: The text is not a hierarchy.
@@ -258,4 +259,11 @@ def _from_json(result_json: str, skip_labels: tuple[str, ...]) -> FrameStructure
         raise _MalformedError("'present' must be a list of objects")
     if not isinstance(remote, list) or not all(isinstance(e, dict) for e in remote):
         raise _MalformedError("'remote_relation_candidates' must be a list of objects")
+    # Frames that differ only in fields the structure does not read (e.g. the observed tags) share it.
+    return _from_hierarchy(json.dumps([present, remote]), skip_labels)
+
+
+@functools.lru_cache(maxsize=64)
+def _from_hierarchy(hierarchy_json: str, skip_labels: tuple[str, ...]) -> FrameStructure:
+    present, remote = json.loads(hierarchy_json)
     return FrameStructure.from_present(present, remote, skip_labels=skip_labels)

@@ -77,15 +77,24 @@ def mask_points(frame: FramePoints, pixels: np.ndarray) -> tuple[np.ndarray, np.
 def _quartiles(z: np.ndarray) -> tuple[float, float]:
     """Q1 and Q3 with linear interpolation between order statistics (numpy's default ``linear``)."""
     n = z.size
-    pos = [0.25 * (n - 1), 0.75 * (n - 1)]
-    lo = [int(np.floor(p)) for p in pos]
-    hi = [min(i + 1, n - 1) for i in lo]
-    part = np.partition(z, sorted({*lo, *hi}))
-    out = []
-    for p, a, b in zip(pos, lo, hi, strict=True):
-        va, vb = float(part[a]), float(part[b])
-        out.append(va + (vb - va) * (p - a))
-    return out[0], out[1]
+    p1, p3 = 0.25 * (n - 1), 0.75 * (n - 1)
+    a1, a3 = int(p1), int(p3)  # floor: both are non-negative
+    b1, b3 = min(a1 + 1, n - 1), min(a3 + 1, n - 1)
+    part = np.partition(z, sorted({a1, b1, a3, b3}))
+    v1, w1, v3, w3 = part[[a1, b1, a3, b3]].tolist()
+    return v1 + (w1 - v1) * (p1 - a1), v3 + (w3 - v3) * (p3 - a3)
+
+
+def _f32_at_least(t: float) -> np.float32:
+    """The smallest float32 ≥ t: for float32 z, ``z >= t`` exactly when ``z >= _f32_at_least(t)``."""
+    r = np.float32(t)
+    return r if float(r) >= t else np.nextafter(r, np.float32(np.inf))
+
+
+def _f32_at_most(t: float) -> np.float32:
+    """The largest float32 ≤ t: for float32 z, ``z <= t`` exactly when ``z <= _f32_at_most(t)``."""
+    r = np.float32(t)
+    return r if float(r) <= t else np.nextafter(r, np.float32(-np.inf))
 
 
 def depth_box_filter(points: np.ndarray, cfg: LiftConfig) -> np.ndarray:
@@ -95,18 +104,27 @@ def depth_box_filter(points: np.ndarray, cfg: LiftConfig) -> np.ndarray:
     [Q1 − s_near·IQR, Q3 + s·IQR] are kept (linear-interpolated quartiles); if fewer than
     ``iqr_min_points`` or less than ``iqr_min_keep`` of them would remain, all are kept.
     """
+    keep = _depth_keep(points, cfg)
+    return np.ones(len(points), dtype=bool) if keep is None else keep
+
+
+def _depth_keep(points: np.ndarray, cfg: LiftConfig) -> np.ndarray | None:
+    """:func:`depth_box_filter`'s mask when it removes points, else None (nothing removed)."""
     n = len(points)
-    keep_all = np.ones(n, dtype=bool)
     if not cfg.depth_filter or n < cfg.iqr_min_points:
-        return keep_all
+        return None
     z = points[:, 2]
     q1, q3 = _quartiles(z)
     iqr = q3 - q1
     near = cfg.iqr_scale if cfg.iqr_near_scale is None else cfg.iqr_near_scale
-    keep = (z >= np.float64(q1 - near * iqr)) & (z <= np.float64(q3 + cfg.iqr_scale * iqr))
+    lo, hi = q1 - near * iqr, q3 + cfg.iqr_scale * iqr
+    if z.dtype == np.float32:  # the same test against float32 bounds, without a float64 cast
+        keep = np.logical_and(z >= _f32_at_least(lo), z <= _f32_at_most(hi))
+    else:
+        keep = (z >= np.float64(lo)) & (z <= np.float64(hi))
     kept = int(np.count_nonzero(keep))
-    if kept < cfg.iqr_min_points or kept < cfg.iqr_min_keep * n:
-        return keep_all
+    if kept == n or kept < cfg.iqr_min_points or kept < cfg.iqr_min_keep * n:
+        return None
     return keep
 
 
@@ -151,7 +169,7 @@ class DbscanParams:
 
 def _voxel_keys(points: np.ndarray, voxel_m: float, *, rounded: bool) -> np.ndarray:
     """One int64 key per point for its voxel (floor or rounded index), unique per voxel."""
-    q = np.ascontiguousarray(points.T, dtype=np.float64) / voxel_m
+    q = np.divide(points.T, np.float64(voxel_m), dtype=np.float64)
     idx = (np.rint(q, out=q) if rounded else np.floor(q, out=q)).astype(np.int64)
     idx -= idx.min(axis=1, keepdims=True)
     span = idx.max(axis=1) + 1
@@ -161,12 +179,31 @@ def _voxel_keys(points: np.ndarray, voxel_m: float, *, rounded: bool) -> np.ndar
     return inv.reshape(-1).astype(np.int64)
 
 
+def _dense_ids(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``numpy.unique(keys, return_inverse=True, return_counts=True)[1:]`` for non-negative int64 keys:
+    each key's rank among the distinct keys, and how often each distinct key occurs."""
+    n = keys.size
+    bits = max(1, int(n - 1).bit_length())
+    if not n or int(keys.max()) >= (1 << (63 - bits)):
+        _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+        return inv.reshape(-1), counts
+    # One sort of (key, position) packed in an int64 instead of an argsort.
+    packed = np.sort((keys << np.int64(bits)) | np.arange(n, dtype=np.int64))
+    k = packed >> np.int64(bits)
+    starts = np.empty(n, dtype=bool)
+    starts[0] = True
+    np.not_equal(k[1:], k[:-1], out=starts[1:])
+    inv = np.empty(n, dtype=np.intp)
+    inv[packed & np.int64((1 << bits) - 1)] = np.cumsum(starts) - 1
+    counts = np.diff(np.append(np.flatnonzero(starts), n))
+    return inv, counts
+
+
 def _voxel_average(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Mean point of every occupied voxel (floor index), in voxel-key order (float64), and each
     point's voxel."""
     keys = _voxel_keys(points, voxel_m, rounded=False)
-    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
+    inv, counts = _dense_ids(keys)
     out = np.empty((len(counts), 3), dtype=np.float64)
     for k in range(3):
         out[:, k] = np.bincount(inv, weights=points[:, k].astype(np.float64), minlength=len(counts)) / counts
@@ -214,16 +251,24 @@ def dbscan_clean(points: np.ndarray, params: DbscanParams) -> np.ndarray | None:
 
 
 def _sortable(a: np.ndarray) -> np.ndarray:
-    """float32 → uint64 keys with the same order (-0.0 counts as +0.0; no NaN)."""
-    b = (a + np.float32(0.0)).view(np.uint32)
-    return np.where(b >> np.uint32(31), ~b, b | np.uint32(0x80000000)).astype(np.uint64)
+    """float32 → uint32 keys with the same order (-0.0 counts as +0.0; no NaN).
+
+    The usual bit trick: flip every bit of a negative value, only the sign bit of a positive one.
+    """
+    b = (a + np.float32(0.0)).view(np.int32)
+    flip = (b >> np.int32(31)) | np.int32(-0x80000000)
+    return (b ^ flip).view(np.uint32)
 
 
 def lex_order(points: np.ndarray) -> np.ndarray:
     """Indices that sort K×3 points lexicographically (x, then y, then z); ties between equal points
     keep no particular order (they are the same point)."""
     x, y = points[:, 0], points[:, 1]
-    kxy = (_sortable(x) << np.uint64(32)) | _sortable(y)
+    if np.little_endian:
+        # One uint64 per point with x's key in the high half: the (y, x) uint32 pairs, read as one.
+        kxy = _sortable(np.stack((y, x), axis=1)).view(np.uint64).reshape(-1)
+    else:
+        kxy = (_sortable(x).astype(np.uint64) << np.uint64(32)) | _sortable(y).astype(np.uint64)
     order = np.argsort(kxy)
     ks = kxy[order]
     if ks.size > 1 and bool((ks[1:] == ks[:-1]).any()):
@@ -238,8 +283,12 @@ def _first_per_key(keys: np.ndarray) -> np.ndarray:
     if keys.size and int(keys.max()) < (1 << (63 - bits)):
         packed = np.sort((keys << np.int64(bits)) | np.arange(n, dtype=np.int64))
         k = packed >> np.int64(bits)
-        starts = np.concatenate(([True], k[1:] != k[:-1]))
-        return np.sort(packed[starts] & np.int64((1 << bits) - 1))
+        starts = np.empty(n, dtype=bool)
+        starts[0] = True
+        np.not_equal(k[1:], k[:-1], out=starts[1:])
+        first = np.zeros(n, dtype=bool)
+        first[packed[starts] & np.int64((1 << bits) - 1)] = True
+        return np.flatnonzero(first)
     _, first = np.unique(keys, return_index=True)
     return np.sort(first)
 
@@ -315,9 +364,9 @@ def lift_support(frame: FramePoints, pixels: np.ndarray, cfg: LiftConfig, *, is_
         return Support(
             n_valid, mean_conf, pts, False, False, f"few_points: {n_valid} valid < {cfg.min_points}"
         )
-    keep = depth_box_filter(pts, cfg)
-    iqr_filtered = not bool(keep.all())
-    if iqr_filtered:
+    keep = _depth_keep(pts, cfg)
+    iqr_filtered = keep is not None
+    if keep is not None:
         pts = _take(pts, keep)
         if len(pts) < cfg.min_points:
             return Support(

@@ -55,3 +55,11 @@ def test_clean_is_the_same_with_either_backend() -> None:
     ka, kb = dbscan_clean(pts, a), dbscan_clean(pts, b)
     assert ka is not None and kb is not None
     np.testing.assert_array_equal(ka, kb)
+
+
+def test_rank_by_first_occurrence() -> None:
+    """Ids renumber in the order they first occur, whether or not they already come in that order."""
+    from fslam.lift.dbscan import _rank_by_first
+
+    np.testing.assert_array_equal(_rank_by_first(np.array([0, 0, 1, 3, 1, 3]), 4), [0, 0, 1, 2, 1, 2])
+    np.testing.assert_array_equal(_rank_by_first(np.array([2, 0, 2, 1]), 3), [0, 1, 0, 2])

@@ -146,3 +146,28 @@ def test_masks_of_an_other_size_are_an_error() -> None:
     bad = detections([type(d)(**{**d.__dict__, "mask": Mask.from_bool(np.zeros((5, 5), bool))})])
     with pytest.raises(LiftError, match=r"frame 3, detection 0 \(drawer\)"):
         run(bad, CABINET)
+
+
+@pytest.mark.parametrize(("width", "height"), [(32, 24), (13, 7)])
+def test_overlap_count_equals_the_pixel_count(width: int, height: int) -> None:
+    """|m_child ∩ m_parent| from the packed bytes equals a count over unpacked pixels, also when the
+    image size is not a multiple of 8 and a malformed mask sets its padding bits."""
+    from fslam.lift.evidence import MaskedDet
+
+    rng = np.random.default_rng(width)
+    n_px = width * height
+    for trial in range(200):
+        masks = []
+        for _ in range(2):
+            dense = np.zeros(n_px, dtype=bool)
+            start, stop = sorted(rng.integers(0, n_px, 2))
+            dense[start : stop + 1] = rng.random(stop + 1 - start) < rng.uniform(0.2, 1.0)
+            bits = np.packbits(dense)
+            if trial % 3 == 0 and n_px % 8:
+                bits[-1] |= np.uint8(0xFF >> (n_px % 8))  # set padding bits
+            masks.append((dense, bits))
+        (dc, bc), (dp, bp) = masks
+        child = MaskedDet.build(0, "handle", Role.U, 0.9, (0, 0, 1, 1), bc, width, height)
+        parent = MaskedDet.build(1, "drawer", Role.C, 0.9, (0, 0, 1, 1), bp, width, height)
+        assert child.area == int(dc.sum())
+        assert parent.overlap_count(child) == int(np.count_nonzero(dc & dp))

@@ -162,3 +162,69 @@ def test_observation_centroid_uses_all_points() -> None:
     assert o.points_cam.dtype == np.float32 and o.points_cam.shape[1] == 3
     again = run(d, frame_result(present({})), xyz, conf, keep_border_no_link=True, max_points=100)
     np.testing.assert_array_equal(again.observations[0].points_cam, o.points_cam)
+
+
+def _reference_keep(z: np.ndarray, scale: float, min_points: int, min_keep: float) -> np.ndarray:
+    """The box-plot rule over Python floats: linear quartiles of the sorted values, float64 bounds."""
+    s = sorted(float(v) for v in z)
+    n = len(s)
+
+    def quartile(q: float) -> float:
+        pos = q * (n - 1)
+        lo = int(pos)
+        hi = min(lo + 1, n - 1)
+        return s[lo] + (s[hi] - s[lo]) * (pos - lo)
+
+    q1, q3 = quartile(0.25), quartile(0.75)
+    iqr = q3 - q1
+    keep = np.array([q1 - scale * iqr <= float(v) <= q3 + scale * iqr for v in z])
+    if keep.sum() < min_points or keep.sum() < min_keep * n:
+        return np.ones(n, dtype=bool)
+    return keep
+
+
+def test_depth_filter_matches_the_rule_at_its_bounds() -> None:
+    """float32 depths exactly at (or one float32 step beyond) a bound are kept (dropped) as the
+    float64 rule says, over random and heavily tied depths."""
+    cfg = LiftConfig()
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        n = int(rng.integers(cfg.iqr_min_points, 200))
+        z = rng.normal(1.0, rng.choice([0.001, 0.05, 1.0]), n)
+        if trial % 2:
+            z = np.round(z, int(rng.integers(0, 3)))  # ties: bounds fall on sample values
+        z = z.astype(np.float32)
+        if trial % 5 == 0:
+            z[: n // 2] = z[0]
+        got = depth_box_filter(_pts(list(z)), cfg)
+        want = _reference_keep(z, cfg.iqr_scale, cfg.iqr_min_points, cfg.iqr_min_keep)
+        np.testing.assert_array_equal(got, want)
+
+
+def test_voxel_cap_on_the_lift_layout_and_signed_zero() -> None:
+    """The cap is the obvious implementation also on the lift's column-contiguous points, with
+    negative coordinates and -0.0 (which sorts as +0.0)."""
+    rng = np.random.default_rng(11)
+    rows = (rng.random((3, 2000)) * 0.4 - 0.2).astype(np.float32)
+    rows[:, :50] = 0.0
+    rows[0, 25:50] = -0.0
+    pts = rows.T  # K×3 view of x, y, z rows, as mask_points returns them
+    np.testing.assert_array_equal(voxel_downsample(pts, 0.005, 512), _reference_downsample(pts, 0.005, 512))
+
+
+def test_dense_ids_equal_numpy_unique() -> None:
+    """The packed-sort inverse and counts equal numpy.unique's, on small and on wide keys."""
+    from fslam.lift.support import _dense_ids
+
+    rng = np.random.default_rng(3)
+    for keys in (
+        rng.integers(0, 50, 1000),
+        rng.integers(0, 2**60, 300),
+        np.array([7]),
+        np.array([], np.int64),
+    ):
+        keys = keys.astype(np.int64)
+        _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+        got_inv, got_counts = _dense_ids(keys)
+        np.testing.assert_array_equal(got_inv, inv.reshape(-1))
+        np.testing.assert_array_equal(got_counts, counts)
