@@ -117,7 +117,6 @@ class SimSegmenterConfig:
     bleed_adjacency_px: int = setting(3, "Nodes within this many pixels of each other count as adjacent.")
     swap_prob: float = setting(0.1, "Probability that a unit takes the pixels of a nearby same-label unit.")
     swap_max_dist_frac: float = setting(0.25, "Farthest swap partner, as a fraction of the image diagonal.")
-    rules: Rules2DConfig = setting(Rules2DConfig(), "Thresholds, relation rules and post-filters.")
 
     def __post_init__(self) -> None:
         for key in (
@@ -470,8 +469,16 @@ class SimSegmenter:
 
     name = "sim-segmenter"
 
-    def __init__(self, cfg: SimSegmenterConfig | None = None) -> None:
+    def __init__(self, cfg: SimSegmenterConfig | None = None, *, rules: Rules2DConfig | None = None) -> None:
+        """Build the segmenter.
+
+        Args:
+            cfg: The simulation's knobs (``perceive.sim_segmenter``).
+            rules: The reference's thresholds, relation rules and post-filters that the shared two-stage
+                runtime applies (``perceive.rules``, common to every segmenter back end).
+        """
         self.cfg = cfg or SimSegmenterConfig()
+        self.rules = rules or Rules2DConfig()
 
     def segment(
         self,
@@ -525,7 +532,7 @@ class SimSegmenter:
             detect,
             width=camera.width,
             height=camera.height,
-            rules=cfg.rules,
+            rules=self.rules,
             frame=frame,
             stamp_ns=stamp_ns,
         )

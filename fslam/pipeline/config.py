@@ -4,6 +4,11 @@ Recipes are TOML overlays. A recording preset (``recorders/*.toml``) has a ``[pr
 the pipeline and source kind; a replay recipe (``replays/*.toml``) may have a ``[replay]`` table with
 ``from = "<stage>"``. Every other table overrides config sections; unknown keys are errors that name
 the file and suggest the closest valid key.
+
+Keys that moved (:data:`MOVED_KEYS`) are read at their new place wherever a config is resolved: in a
+recipe, in ``--set`` and in the recorded config of an older log, which replays, ``fslam config LOG`` and
+bench replays resolve like a recipe. So old logs keep replaying, with a resolved config that has the
+key at its new place.
 """
 
 from __future__ import annotations
@@ -13,16 +18,18 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import fslam
-from fslam.config import apply_overrides, apply_set, check_range, setting
+from fslam.config import apply_overrides, apply_set, check_range, parse_set, setting
 from fslam.errors import ConfigError
 from fslam.log.writer import LogConfig
 from fslam.pipeline.cassette import CassetteConfig
 from fslam.pipeline.stage import PipelineSpec, SourceSpec
 
 __all__ = [
+    "MOVED_KEYS",
     "Recipe",
     "RunSection",
     "default_config",
@@ -30,6 +37,7 @@ __all__ = [
     "find_preset",
     "find_recipe",
     "load_recipe",
+    "migrate_moved_keys",
     "preset_dirs",
     "preset_names",
     "recipe_dirs",
@@ -39,6 +47,15 @@ __all__ = [
 ]
 
 _RESERVED = ("preset", "replay")
+
+#: Config keys (sections or leaves) that moved: old dotted key -> new dotted key. Recipes, ``--set``
+#: and the recorded configs of older logs that use an old key are read as if they used the new one.
+MOVED_KEYS: Mapping[str, str] = MappingProxyType(
+    {
+        # the 2D relation rules run on every segmenter's output, not only the simulated one's
+        "perceive.sim_segmenter.rules": "perceive.rules",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -122,16 +139,77 @@ def load_recipe(path: str | Path) -> Recipe:
     return Recipe(str(p), data, preset, replay)
 
 
+_ABSENT = object()
+
+
+def _copy_tables(data: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: _copy_tables(v) if isinstance(v, Mapping) else v for k, v in data.items()}
+
+
+def _pop_key(data: dict[str, Any], parts: list[str]) -> Any:
+    table: Any = data
+    for p in parts[:-1]:
+        table = table.get(p) if isinstance(table, dict) else None
+    if not isinstance(table, dict) or parts[-1] not in table:
+        return _ABSENT
+    return table.pop(parts[-1])
+
+
+def migrate_moved_keys(overrides: Mapping[str, Any], *, source: str) -> dict[str, Any]:
+    """A copy of nested ``overrides`` with every key of :data:`MOVED_KEYS` moved to its new place.
+
+    Args:
+        overrides: Nested mapping of config keys (a recipe's tables, or a log's recorded config).
+        source: Where the overrides come from, used in errors.
+
+    Raises:
+        ConfigError: ``overrides`` set a moved key at both its old and its new place.
+    """
+    out = _copy_tables(overrides)
+    for old, new in MOVED_KEYS.items():
+        value = _pop_key(out, old.split("."))
+        if value is _ABSENT:
+            continue
+        *parents, leaf = new.split(".")
+        table = out
+        for p in parents:
+            nxt = table.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"{source}: '{old}' moved to '{new}', but '{p}' is not a section there")
+            table = nxt
+        if leaf in table:
+            raise ConfigError(f"{source}: sets both '{old}' and '{new}' (the key moved to '{new}'); keep one")
+        table[leaf] = value
+    return out
+
+
+def _moved_key(key: str) -> str:
+    for old, new in MOVED_KEYS.items():
+        if key == old or key.startswith(f"{old}."):
+            return f"{new}{key[len(old) :]}"
+    return key
+
+
 def resolve_config(
     base: Any,
     recipes: Sequence[Recipe] = (),
     sets: Sequence[str] = (),
 ) -> Any:
-    """Apply recipe overrides, then ``--set`` expressions, to a config."""
+    """Apply recipe overrides, then ``--set`` expressions, to a config (moved keys read at their new place)."""
     cfg = base
     for r in recipes:
-        cfg = apply_overrides(cfg, r.overrides, source=r.path)
-    return apply_set(cfg, list(sets))
+        cfg = apply_overrides(cfg, migrate_moved_keys(r.overrides, source=r.path), source=r.path)
+    for expr in sets:
+        key, value = parse_set(expr)
+        new = _moved_key(key)
+        if new == key:
+            cfg = apply_set(cfg, [expr])
+            continue
+        nested: Any = value
+        for part in reversed(new.split(".")):
+            nested = {part: nested}
+        cfg = apply_overrides(cfg, nested, source=f"--set {key} (moved to {new})")
+    return cfg
 
 
 def _dirs(name: str) -> list[Path]:

@@ -320,7 +320,7 @@ def test_stage_two_prompts_only_the_units_of_surviving_parents(kitchen_small: Wo
         u_to_allowed_parents=prompts.u_to_allowed_parents,
         c_to_allowed_parents={},
     )
-    seg = SimSegmenter(dataclasses.replace(QUIET, rules=Rules2DConfig(score_thr_c=1.0)))  # no C survives
+    seg = SimSegmenter(QUIET, rules=Rules2DConfig(score_thr_c=1.0))  # no C survives
     _, inst, T = kitchen_small.frames[10]
     out = seg.segment(
         inst, kitchen_small.scene.nodes, kitchen_small.camera, T, prompts, np.random.default_rng(0)

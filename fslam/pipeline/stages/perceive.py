@@ -35,7 +35,7 @@ from fslam.msgs import (
     codec_for,
 )
 from fslam.perceive import LlmClient, LlmConfig, LlmReasoner, SimLlmConfig, SimulatedLlm, context_caller
-from fslam.perceive.relations2d import PromptSet
+from fslam.perceive.relations2d import PromptSet, Rules2DConfig
 from fslam.perceive.sim_segmenter import SimSegmenter, SimSegmenterConfig
 from fslam.perceive.sim_tagger import SimTagger, SimTaggerConfig
 from fslam.pipeline.errors import PipelineError
@@ -94,6 +94,10 @@ class PerceiveConfig:
     sim_llm_model: str = setting("fslam-simulated-llm", "Model name of the simulated LLM back end.")
     sim_llm: SimLlmConfig = field(default_factory=SimLlmConfig)
     llm: LlmConfig = field(default_factory=LlmConfig)
+    rules: Rules2DConfig = setting(
+        Rules2DConfig(),
+        "The reference's 2D thresholds, NMS, relation rules and post-filters, run on every segmenter's output.",
+    )
     sim_tagger: SimTaggerConfig = field(default_factory=SimTaggerConfig)
     sim_segmenter: SimSegmenterConfig = field(default_factory=SimSegmenterConfig)
 
@@ -142,9 +146,12 @@ class PerceiveStage(Stage):
             self.client = LlmClient(llm_cfg)
         self.reasoner = LlmReasoner(llm_cfg)
         self.tagger = SimTagger(cfg.sim_tagger)
-        self.segmenter = SimSegmenter(cfg.sim_segmenter)
+        self.segmenter = SimSegmenter(cfg.sim_segmenter, rules=cfg.rules)
         self._tagger_cfg = config_to_dict(cfg.sim_tagger)
-        self._segmenter_cfg = config_to_dict(cfg.sim_segmenter)
+        # The simulated segmenter's response holds the rules' output, so the rules belong in its request.
+        # They sit under "rules" of the segmenter config, where they were before they moved to
+        # perceive.rules, so that the cassette keys of older logs still match.
+        self._segmenter_cfg = {**config_to_dict(cfg.sim_segmenter), "rules": config_to_dict(cfg.rules)}
         self._nodes: Any = None
         self._scene_type = "unknown"
         self._codec = codec_for(DetectionSet)
