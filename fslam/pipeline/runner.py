@@ -601,7 +601,7 @@ def replay(
 
 
 #: Frames of cassette records a streaming replay loads ahead of the frame it steps, and how long an
-#: entry no call has used is kept after the frame it was recorded at (docs/replay.md, "Memory").
+#: entry no call has used is kept after the frame it was recorded at (docs/replay.md, "Cassette").
 CASSETTE_AHEAD_FRAMES = 8
 CASSETTE_BEHIND_FRAMES = 64
 
