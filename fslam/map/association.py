@@ -319,6 +319,7 @@ class _GeomIndex:
         self.free: list[int] = []
         self.dirty: set[str] = set()
         self.volatile: set[str] = set()
+        self.fresh: set[str] = set()  # rows rebuilt by the last sync
 
     def _grow(self) -> None:
         new = max(64, 2 * self.cap)
@@ -509,16 +510,20 @@ class _GeomIndex:
                     (-1 if t is None else t.obs_count for t in self.tracks), dtype=np.int64, count=self.cap
                 )
                 self.dirty.update(self.ids[s] for s in np.flatnonzero(counts != self.obs_count).tolist())
+        self.fresh = set()
         for nid in sorted(self.dirty | self.volatile):
             t = nodes.get(nid)
             if t is not None:
                 self.put(nid, t, state)
+                self.fresh.add(nid)
         self.dirty.clear()
 
     def valid(self, slots: np.ndarray, state: MapState) -> bool:
-        """Every row in ``slots`` still describes its node."""
-        nodes, ids, entries = state.nodes, self.ids, self.entries
+        """Every row in ``slots`` still describes its node (rows this frame's sync rebuilt do)."""
+        nodes, ids, entries, fresh = state.nodes, self.ids, self.entries, self.fresh
         for s in slots.tolist():
+            if ids[s] in fresh:
+                continue
             e = entries[ids[s]]
             t = nodes.get(ids[s])
             if (
@@ -637,9 +642,10 @@ class _FrameGeom:
     def c_labels_seen(self) -> set[str]:
         """Labels of every carrier node ever observed (the 'visible preferred parent' test, §5.5)."""
         if self._c_labels is None:
-            self._c_labels = {
-                t.label for t in self.state.nodes.values() if t.role is Role.C and t.obs_count > 0
-            }
+            # the index holds every node (its role fixed at birth); labels and counts are read live
+            nodes, ids = self.state.nodes, self.idx.ids
+            carriers = [nodes[ids[s]] for s in np.flatnonzero(self.idx.role == _ROLE_CODE[Role.C]).tolist()]
+            self._c_labels = {t.label for t in carriers if t.role is Role.C and t.obs_count > 0}
         return self._c_labels
 
 
@@ -833,22 +839,28 @@ def _parent_terms(fr: _FrameGeom, role: Role, ob: _Obs, cols: _Cols, by_det: dic
             has_hp = col_hp >= 0
             may_flag = has_hp & (src_stable | (support >= cfg.parent_conflict_min_support))
             may_flag &= has_geom[np.maximum(col_hp, 0)]
+            member = np.zeros((n, len(pdets)), dtype=bool)  # the parent observations of each row
             for i, ps in enumerate(parents):
-                if not ps:
-                    continue
-                best = compat[[row_of[int(_obs(p).det_id)] for p in ps]].max(axis=0)
-                C[i] = np.where(has_hp, best[np.maximum(col_hp, 0)], 0.0)
-                flag[i] = may_flag
+                member[i, [row_of[int(_obs(p).det_id)] for p in ps]] = True
+            rows = member.any(axis=1)
+            if rows.any():
+                # each row's best compatibility over its parent observations, per historical parent
+                best = np.where(member[rows][:, :, None], compat[None, :, :], -np.inf).max(axis=1)
+                C[rows] = np.where(has_hp[None, :], best[:, np.maximum(col_hp, 0)], 0.0)
+                flag[rows] = may_flag
 
     hp_labels = [t.label for t in hp_tracks]
-    memo: dict[tuple[object, ...], np.ndarray] = {}
+    memo: dict[tuple[object, ...], np.ndarray] = {}  # P per column, per distinct parent spec
+    hp_ok, hp_col = col_hp >= 0, np.maximum(col_hp, 0)
     for i, o in enumerate(ob.obs):
         if not o.allowed_parents:
             continue
         key = (o.allowed_parents, o.preferred_parents, o.fallback_parents, o.owner_mode)
-        if key not in memo:
-            memo[key] = np.array([_penalty(fr, o, lab, cfg) for lab in hp_labels])
-        P[i] = np.where(col_hp >= 0, memo[key][np.maximum(col_hp, 0)], 0.0)
+        row = memo.get(key)
+        if row is None:
+            pen = np.array([_penalty(fr, o, lab, cfg) for lab in hp_labels])
+            row = memo[key] = np.where(hp_ok, pen[hp_col], 0.0)
+        P[i] = row
     return _Parent(C, flag, soft, P)
 
 
