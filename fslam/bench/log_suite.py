@@ -513,7 +513,8 @@ def log_bytes(path: Path) -> dict[str, Any]:
     ``zstd_kb_per_frame`` (the group's messages compressed on their own, in bulk-chunk-sized runs at
     the writer's zstd level). Chunks mix a lane's channels, so the groups' compressed sizes are an
     attribution, not an exact split of the file; their sum is close to the file's chunk bytes.
-    Frames are counted by ``/source/frame`` ticks.
+    Frames are counted by ``/source/frame`` ticks. ``attachments_mb`` is the attachments' data (the
+    config and the source's ground truth, written once per run), part of the file but of no group.
     """
     import zstandard
 
@@ -540,10 +541,12 @@ def log_bytes(path: Path) -> dict[str, Any]:
             packed[g] = packed.get(g, 0) + len(z.compress(b"".join(rest)))
     n = max(frames, 1)
     size = path.stat().st_size
+    attached = sum(len(a.data) for a in lf.attachments())
     return {
         "frames": frames,
         "file_mb": size / 1e6,
         "file_mb_per_frame": size / n / 1e6,
+        "attachments_mb": attached / 1e6,
         "groups": {
             g: {
                 "payload_kb_per_frame": payload.get(g, 0) / n / 1e3,
@@ -788,7 +791,8 @@ def _markdown(r: dict[str, Any]) -> str:
             "## Log bytes per frame of a synthetic-kitchen recording",
             "",
             f"`synthetic-kitchen` (640×480), {kb['frames']} frames, default settings: "
-            f"**{kb['file_mb_per_frame']:.3f} MB per frame** ({kb['file_mb']:.1f} MB). Per channel group: the "
+            f"**{kb['file_mb_per_frame']:.3f} MB per frame** ({kb['file_mb']:.1f} MB, of which "
+            f"{kb['attachments_mb']:.1f} MB attachments written once per run). Per channel group: the "
             "message bytes before chunk compression, and the group's messages compressed on their own "
             "(zstd, writer level, bulk-chunk-sized runs), an attribution of the file's bytes.",
             "",

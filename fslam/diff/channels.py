@@ -4,6 +4,9 @@ Messages are compared byte for byte together with their frame index and log time
 are compared too. A channel that both logs read from the same physical file (an overlay and its
 parent share every channel the overlay did not recompute) is identical without being read.
 Wall-clock ``/<stage>/timing`` channels are ignored by default.
+
+Both logs are read once, in lockstep by (log time, sequence), and each channel's k-th messages are
+compared as they arrive, so memory does not grow with the length of the runs.
 """
 
 from __future__ import annotations

@@ -75,6 +75,7 @@ def test_log_bytes_counts_frames_and_splits_payload_by_channel_group(tmp_path: P
     out = log_bytes(path)
     assert out["frames"] == n
     assert out["file_mb_per_frame"] == pytest.approx(path.stat().st_size / n / 1e6)
+    assert out["attachments_mb"] == 0.0
     groups = out["groups"]
     assert groups["gt_masks"]["payload_kb_per_frame"] == pytest.approx(want["gt_masks"] / n / 1e3)
     assert groups["small"]["payload_kb_per_frame"] == pytest.approx(want["small"] / n / 1e3)
