@@ -468,10 +468,18 @@ def load_graph(log: Log, at_frame: int | None = None) -> GraphView | None:
             t: TrackingResult = reader.decode(topic, m)
             if t.is_keyframe:
                 tracks.append(t)
-    updates: list[PoseUpdate] = reader.read(POSES_TOPIC) if reader.has(POSES_TOPIC) else []
+    # a keyframe takes its pose from the last update that has it: drop updates a later one covers
+    updates: list[PoseUpdate] = []
+    if reader.has(POSES_TOPIC):
+        for topic, m in reader.raw([POSES_TOPIC]):
+            u: PoseUpdate = reader.decode(topic, m)
+            if not snap.final and u.apply_at_frame > snap.frame:
+                continue
+            ids = set(u.kf_ids)
+            updates = [x for x in updates if not ids.issuperset(x.kf_ids)]
+            updates.append(u)
     if not snap.final:
         tracks = [t for t in tracks if t.frame <= snap.frame]
-        updates = [u for u in updates if u.apply_at_frame <= snap.frame]
     poses = keyframe_poses(tracks, updates)
     edges = tuple(
         EdgeView(
