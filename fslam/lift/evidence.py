@@ -109,7 +109,8 @@ class MaskedDet:
             if not pixels.size:
                 return MaskedDet(det_id, label, role, score, box_xyxy, bits, np.zeros(0, np.int64), None)
         cols = pixels % width
-        mbox = (float(cols.min()), float(pixels[0] // width), float(cols.max()), float(pixels[-1] // width))
+        first, last = int(pixels[0]), int(pixels[-1])
+        mbox = (float(cols.min()), float(first // width), float(cols.max()), float(last // width))
         return MaskedDet(det_id, label, role, score, box_xyxy, bits, pixels, mbox)
 
     def contains(self, pixels: np.ndarray) -> np.ndarray:

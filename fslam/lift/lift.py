@@ -157,7 +157,8 @@ def _allowed(
 
 
 def _f3(v: np.ndarray) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
+    x, y, z = v.tolist()  # the same exact float conversions as float(v[i]), in one call
+    return (x, y, z)
 
 
 def lift_frame(
