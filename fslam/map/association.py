@@ -23,6 +23,8 @@ index rebuilds the rows of nodes that were added or observed since the last fram
 nodes whose geometry the keyframe stages change), and every row the frame actually uses is checked
 against the node; a mismatch rebuilds the whole index and reruns the frame. Code that changes the
 geometry of a node *not* observed in the previous frame should call :func:`invalidate_geometry`.
+The competition ledger is counted in bulk (:meth:`fslam.map.state.PairLedger.bump_node`): observations
+with the same competitors share one sorted list and its integer codes.
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ inputs of the recent-box prior. Anchor geometry is not touched here; it changes 
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import cast
 
@@ -92,7 +93,8 @@ def update_track(state: MapState, track: NodeTrack, fo: FrameObs, fin: FrameInpu
     track.centroid_world_est = _ema(track.centroid_world_est, fo.centroid_world, alpha)
     track.box_min_world_est = _ema(track.box_min_world_est, fo.box_min_world, alpha)
     track.box_max_world_est = _ema(track.box_max_world_est, fo.box_max_world, alpha)
-    track.diag_world_est = float(np.linalg.norm(track.box_max_world_est - track.box_min_world_est))
+    ext = track.box_max_world_est - track.box_min_world_est
+    track.diag_world_est = math.sqrt(float(ext.dot(ext)))  # np.linalg.norm's arithmetic, without its overhead
 
     if track.best_view_frame < 0 or obs.view_score > track.best_view_score:
         track.best_view_score = float(obs.view_score)
@@ -105,7 +107,7 @@ def update_track(state: MapState, track: NodeTrack, fo: FrameObs, fin: FrameInpu
     if obs.owner_label:
         track.owner_label = obs.owner_label
 
-    track.last_box = tuple(float(v) for v in obs.box_xyxy)  # type: ignore[assignment]
+    track.last_box = tuple(map(float, obs.box_xyxy))  # type: ignore[assignment]
     track.last_T_world_cam = np.array(fin.T_world_cam, dtype=np.float64)
     track.last_camera = fin.camera
     track.last_depth = float(obs.centroid_cam[2])
