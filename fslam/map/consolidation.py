@@ -10,6 +10,8 @@ backlog, the recent-observation ring) and say so in node and edge events.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 from collections import deque
 from dataclasses import dataclass
 
@@ -562,6 +564,120 @@ def _carrier_gate(state: MapState, survivor: NodeTrack, loser: NodeTrack, g: Pai
     return ""
 
 
+def _ball_pairs(points: np.ndarray, radius: np.ndarray, p: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(i, j)``, ``i ≠ j``, of the points ``j`` within ``radius[i]`` of point ``i``
+    (Minkowski ``p`` norm), through a k-d tree."""
+    from scipy.spatial import cKDTree  # scipy is heavy: imported on the first consolidation
+
+    n = len(points)
+    hits = cKDTree(points).query_ball_point(points, radius, p=p, return_sorted=False)
+    sizes = np.fromiter((len(h) for h in hits), dtype=np.int64, count=n)
+    j = np.fromiter(itertools.chain.from_iterable(hits), dtype=np.int64, count=int(sizes.sum()))
+    i = np.repeat(np.arange(n, dtype=np.int64), sizes)
+    keep = i != j
+    return i[keep], j[keep]
+
+
+def _near_pairs(state: MapState) -> tuple[list[str], np.ndarray, list[str]]:
+    """A superset of the node pairs whose world EMA geometry the pre-test of
+    :func:`_certain_geometry_rejects` keeps, without looking at the ledger.
+
+    The pre-test keeps a pair when its IoU may exceed ``iou_merge`` (> 0: the boxes intersect, so
+    on every axis the box centres are closer than the sum of the half extents, at most twice the
+    larger one's) or its centroid distance may be below the smaller half-diagonal (each centroid lies
+    in the other's ball of its half-diagonal). Both are ball queries of a k-d tree, with a slack far
+    above rounding. Returns (node ids, pair codes ``i · n + j`` into them, ids of nodes whose
+    geometry is not finite, which the caller treats apart).
+    """
+    ids = [
+        nid
+        for nid, n in state.nodes.items()
+        if n.box_min_world_est is not None and n.box_max_world_est is not None
+    ]
+    if not ids:
+        return [], np.zeros(0, dtype=np.int64), []
+    nodes = [state.nodes[nid] for nid in ids]
+    lo = np.array([n.box_min_world_est for n in nodes], dtype=np.float64).reshape(-1, 3)
+    hi = np.array([n.box_max_world_est for n in nodes], dtype=np.float64).reshape(-1, 3)
+    c = 0.5 * (lo + hi)
+    has_c = [k for k, n in enumerate(nodes) if n.centroid_world_est is not None]
+    if has_c:
+        c[has_c] = np.array([nodes[k].centroid_world_est for k in has_c], dtype=np.float64).reshape(-1, 3)
+    role = np.array([n.role.value for n in nodes])
+    finite = np.isfinite(lo).all(axis=1) & np.isfinite(hi).all(axis=1) & np.isfinite(c).all(axis=1)
+    odd = [ids[k] for k in np.flatnonzero(~finite).tolist()]
+    if odd:
+        keep = np.flatnonzero(finite)
+        ids = [ids[k] for k in keep.tolist()]
+        lo, hi, c, role = lo[keep], hi[keep], c[keep], role[keep]
+    if len(ids) < 2:
+        return ids, np.zeros(0, dtype=np.int64), odd
+    n, slack = len(ids), 1e-6
+    half_ext = np.clip(0.5 * (hi - lo), 0.0, None).max(axis=1)
+    i, j = _ball_pairs(0.5 * (lo + hi), 2.0 * half_ext * (1.0 + slack) + slack, np.inf)
+    meet = ((lo[i] <= hi[j] + slack) & (lo[j] <= hi[i] + slack)).all(axis=1)
+    boxes = np.minimum(i, j)[meet] * n + np.maximum(i, j)[meet]
+    radius = 0.5 * np.sqrt(((hi - lo) ** 2).sum(axis=1)) * (1.0 + slack) + slack
+    i, j = _ball_pairs(c, radius, 2.0)
+    mutual = np.sqrt(((c[i] - c[j]) ** 2).sum(axis=1)) <= radius[j]
+    balls = np.minimum(i, j)[mutual] * n + np.maximum(i, j)[mutual]
+    codes = np.unique(np.concatenate([boxes, balls]))
+    # the pre-test itself, with a slack a hundred times its own: what it keeps, this keeps
+    i, j = codes // n, codes % n
+    with np.errstate(all="ignore"):
+        inter = np.prod(np.clip(np.minimum(hi[i], hi[j]) - np.maximum(lo[i], lo[j]), 0.0, None), axis=1)
+        vol = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
+        union = vol[i] + vol[j] - inter
+        iou = np.where(union > 0.0, inter / np.where(union > 0.0, union, 1.0), 0.0)
+        half = 0.5 * np.sqrt(((hi - lo) ** 2).sum(axis=1))
+        half_pair = np.minimum(half[i], half[j])
+        dist = np.sqrt(((c[i] - c[j]) ** 2).sum(axis=1))
+        eps = 100.0 * _GEOM_EPS
+        far = dist >= half_pair + eps * (1.0 + half_pair)
+        reject = (iou <= state.cfg.consolidation.iou_merge - eps) & ((role[i] != role[j]) | far)
+    return ids, codes[~reject], odd
+
+
+#: Ledger pairs per node above which the spatial search is cheaper than the pre-test of every ledger
+#: pair (both give the same pairs; measured: about 30 µs per node against 1.5 µs per ledger pair).
+_SPATIAL_PAIRS_PER_NODE = 24
+
+
+def _possible_pairs(state: MapState) -> set[tuple[str, str]]:
+    """A superset of the ledger pairs (both nodes present) that the pre-test does not reject.
+
+    Every other ledger pair fails both merge paths for certain, so :func:`consolidate` visits it
+    only to mark it as seen. The ledger holds every projectable same-role pair of every frame and
+    grows without bound; once it holds :data:`_SPATIAL_PAIRS_PER_NODE` pairs per node (and with a
+    positive IoU threshold) the pairs come from a spatial search over the nodes
+    (:func:`_near_pairs`) looked up in the ledger, otherwise from the pre-test of every ledger pair.
+    """
+    ledger = state.competition
+    cc = state.cfg.consolidation
+    if (
+        cc.iou_merge - _GEOM_EPS <= 0.0
+        or not isinstance(ledger, PairLedger)
+        or len(ledger) < _SPATIAL_PAIRS_PER_NODE * len(state.nodes)
+    ):
+        pairs = sorted(ledger)
+        present = [p for p in pairs if p[0] in state.nodes and p[1] in state.nodes]
+        return set(present) - _certain_geometry_rejects(state, present)
+    ids, codes, odd = _near_pairs(state)
+    n = len(ids)
+    known = ledger.keys()  # one view: membership tests at dict speed
+    out: set[tuple[str, str]] = set()
+    for a, b in zip((codes // n).tolist(), (codes % n).tolist(), strict=True):
+        x, y = ids[a], ids[b]
+        key = (x, y) if x < y else (y, x)
+        if key in known:
+            out.add(key)
+    for nid in odd:  # non-finite geometry: the pre-test keeps every pair with a boxed node
+        for key in ledger.keys_of(nid):
+            if key[0] in state.nodes and key[1] in state.nodes:
+                out.add(key)
+    return out - _certain_geometry_rejects(state, sorted(out))
+
+
 def consolidate(state: MapState, frame: int, rec: FrameRecords) -> list[tuple[str, str, str]]:
     """Merge competition duplicates (mapper.md §10.1); returns (survivor, loser, path) per merge.
 
@@ -571,10 +687,15 @@ def consolidate(state: MapState, frame: int, rec: FrameRecords) -> list[tuple[st
     distance is below the smaller half-diagonal (``distance_prune``); pick the survivor by
     :func:`survivor_order`; a C-C pair must also pass the carrier safety gate. Pairs are visited in
     key order; a pair whose node was merged earlier in the pass is seen through the survivor, once.
+
+    Only the pairs that can merge are visited (:func:`_possible_pairs`, then every pair of a node
+    once a merge touches it); the rest of the ledger is seen implicitly, in key order: a pair that is
+    not visited is one that the full scan would have marked as seen and rejected.
     """
     cc = state.cfg.consolidation
     if not cc.enabled:
         return []
+    ledger = state.competition
     merged_into: dict[str, str] = {}
     visited: set[tuple[str, str]] = set()
     out: list[tuple[str, str, str]] = []
@@ -592,22 +713,55 @@ def consolidate(state: MapState, frame: int, rec: FrameRecords) -> list[tuple[st
             hit = boxes[n.node_id] = _node_box(n)
         return hit
 
-    ledger = sorted(state.competition)
-    rejects = _certain_geometry_rejects(state, ledger)
+    possible = _possible_pairs(state)
+    queue = sorted(possible)  # a heap: sorted is one
+    queued = set(queue)
+    done: set[tuple[str, str]] = set()  # pairs visited explicitly
+    # the ledger keys of each node a merge touched, as they were before its first merge (a key
+    # changes only through a merge of one of its nodes, so this is the pass's starting ledger)
+    touched: dict[str, tuple[int, set[tuple[str, str]]]] = {}
+
+    def in_start_ledger(k: tuple[str, str]) -> bool:
+        ta, tb = touched.get(k[0]), touched.get(k[1])
+        if ta is None and tb is None:
+            return k in ledger
+        first = ta if tb is None or (ta is not None and ta[0] <= tb[0]) else tb
+        return k in first[1]
+
+    def seen(k: tuple[str, str], raw: tuple[str, str]) -> bool:
+        # the full scan marks every pair of the starting ledger before ``raw`` as seen, explicitly
+        # or (a pair not visited here) as a certain reject
+        if k in visited:
+            return True
+        return k < raw and k not in done and in_start_ledger(k)
+
+    def touch(nid: str, raw: tuple[str, str]) -> None:
+        if nid in touched:
+            return
+        keys = set(ledger.keys_of(nid)) if isinstance(ledger, PairLedger) else {k for k in ledger if nid in k}
+        # the node's later pairs of the starting ledger (an earlier merge may have added some)
+        later = [k for k in keys if k > raw and k not in queued and in_start_ledger(k)]
+        touched[nid] = (len(touched), keys)
+        for k in later:
+            queued.add(k)
+            heapq.heappush(queue, k)
+
     changed: set[str] = set()  # survivors of this pass, whose geometry the pre-test did not see
-    for raw in ledger:
+    while queue:
+        raw = heapq.heappop(queue)
+        done.add(raw)
         a_id, b_id = raw
         if a_id in merged_into or b_id in merged_into:
             a_id, b_id = resolve(a_id), resolve(b_id)
             key = (a_id, b_id) if a_id < b_id else (b_id, a_id)
         else:
             key = raw  # ledger keys are ordered pairs already
-        if a_id == b_id or key in visited or a_id not in state.nodes or b_id not in state.nodes:
+        if a_id == b_id or a_id not in state.nodes or b_id not in state.nodes or seen(key, raw):
             continue
         visited.add(key)
-        if key in rejects and a_id not in changed and b_id not in changed:
+        if key not in possible and a_id not in changed and b_id not in changed:
             continue
-        count = state.competition.get(key, 0)  # merges move counts onto the survivor's pairs
+        count = ledger.get(key, 0)  # merges move counts onto the survivor's pairs
         if count < 1:
             continue
         a, b = state.nodes[key[0]], state.nodes[key[1]]
@@ -629,6 +783,8 @@ def consolidate(state: MapState, frame: int, rec: FrameRecords) -> list[tuple[st
         if survivor.role is Role.C and loser.role is Role.C and _carrier_gate(state, survivor, loser, g):
             continue
         reason = f"{path} iou={g.iou:.3f} dist={g.dist_m:.3f} half_diag={g.half_diag_m:.3f} count={count}"
+        touch(survivor.node_id, raw)
+        touch(loser.node_id, raw)
         merge_nodes(state, survivor.node_id, loser.node_id, frame, reason, rec)
         merged_into[loser.node_id] = survivor.node_id
         boxes.pop(survivor.node_id, None)  # the merge changed its frames (and maybe its box)

@@ -70,12 +70,12 @@ _EDGE_ROLES: dict[EdgeType, tuple[Role, Role]] = {
 }
 
 
-#: Node quality: bonus per geometry source (mapper.md §10.1).
+#: The edge type of each (child role, parent role), the inverse of :data:`_EDGE_ROLES`.
+_EDGE_TYPE_OF: dict[tuple[Role, Role], EdgeType] = {roles: et for et, roles in _EDGE_ROLES.items()}
+
+
 def _edge_type(child: Role, parent: Role) -> EdgeType | None:
-    for et, roles in _EDGE_ROLES.items():
-        if roles == (child, parent):
-            return et
-    return None
+    return _EDGE_TYPE_OF.get((child, parent))
 
 
 def _finite(x: float) -> float:
@@ -97,7 +97,8 @@ class PairEvidence:
         child_det: Child detection of the edge with the largest support.
         parent_det: Its parent detection.
         eta: max η (paper Eq. 4).
-        raw: max of the reference score before the bypass and owner penalties (mapper.md §7.1).
+        raw: max of the reference score before the bypass and owner penalties (mapper.md §7.1);
+            -1 in the paper evidence mode, which never reads it.
         assign: max assignment strength.
         selected: Any edge of the pair was selected by the 2D rules.
         pass_thr: Any edge passed the box-containment threshold.
@@ -238,20 +239,24 @@ def _add_evidence(
 ) -> None:
     mask, contain = _finite(ev.mask_contain), _finite(ev.contain)
     eta = _finite(ev.eta)
+    paper = cfg.evidence is EvidenceMode.PAPER
+    # the reference score (and its G^p) is read only in the reference evidence mode
     raw = (
-        cfg.w_selected * float(ev.selected)
+        -1.0
+        if paper
+        else cfg.w_selected * float(ev.selected)
         + cfg.w_mask * mask
         + cfg.w_box * contain
         + cfg.w_visible
         + cfg.w_geom * _parent_geom(cfg, cf, pf)
     )
-    key = eta if cfg.evidence is EvidenceMode.PAPER else raw
+    key = eta if paper else raw
     pe = child.cands.get(parent_id)
     if pe is None:
         pe = child.cands[parent_id] = PairEvidence(
             parent_id, ev.edge_type, frame, int(ev.child_det), int(ev.parent_det), eta=-1.0, raw=-1.0
         )
-    best = pe.eta if cfg.evidence is EvidenceMode.PAPER else pe.raw
+    best = pe.eta if paper else pe.raw
     if key > best:
         pe.child_det, pe.parent_det, pe.relation_text = (
             int(ev.child_det),
@@ -433,6 +438,7 @@ def update_local_posteriors(state: MapState, fin: FrameInput, rec: FrameRecords)
     if not cfg.temporal_posterior:
         _commit_single_frame(state, fin, rec, children)
         return
+    pairs: list[tuple[str, str]] = []
     for cid in sorted(children):
         child = children[cid]
         post = state.local_posteriors.get(cid)
@@ -463,9 +469,11 @@ def update_local_posteriors(state: MapState, fin: FrameInput, rec: FrameRecords)
             latest_margin_div=cfg.latest_margin_div,
             max_switches=cfg.max_switches,
         )
-        for a, b in itertools.combinations(sorted(post.core.scores), 2):
-            state.note_competition(a, b)
+        # every pair of parents in one posterior competes (§7.4); counted in one batch below
+        pairs.extend(itertools.combinations(sorted(post.core.scores), 2))
         rec.local_updates.append(_posterior_record(cfg, post, u))
+    if pairs:
+        state.competition.bump(pairs)  # ``note_competition`` of each pair (distinct, ordered keys)
     _commits(state).seen.update(fo.node_id for fo in fin.observations if fo.node_id)
 
 
@@ -729,13 +737,18 @@ def _active_parent(
     if top is None or crole is None or c.switches(_SWITCH_WINDOW) > cfg.tentative_max_switches:
         return None
     top_recent = c.recent_support(top, cfg.recent_frames)
-    skip_ou = _skip_ou(state, cfg, post, child)
+    skip_ou: bool | None = None  # decided at the first O-U candidate (the test reads, never writes)
     best: tuple[tuple[int, float, float, int, bool], str] | None = None
     for p in sorted(c.scores):
         prole = _role(state, p)
-        et = _edge_type(crole, prole) if prole is not None else None
-        if et is None or (et is EdgeType.OU and skip_ou):
+        et = _EDGE_TYPE_OF.get((crole, prole)) if prole is not None else None
+        if et is None:
             continue
+        if et is EdgeType.OU:
+            if skip_ou is None:
+                skip_ou = _skip_ou(state, cfg, post, child)
+            if skip_ou:
+                continue
         sup, recent = c.support(p), c.recent_support(p, cfg.recent_frames)
         if sup < cfg.tentative_min_support or recent < cfg.tentative_min_recent:
             continue

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fslam.map.graph import PersistentEdge
-from fslam.map.nodes import NodeTrack
+from fslam.map.nodes import AnchorGeom, NodeTrack
 from fslam.map.state import MapState
 from fslam.msgs import (
     EdgeType,
@@ -66,10 +66,60 @@ def _world_readout(
     return centroid, None
 
 
+def _value(v: np.ndarray | None) -> tuple[str, tuple[int, ...], bytes] | None:
+    """An array by its exact value (dtype, shape, bytes), for the snapshot cache's input key."""
+    if v is None:
+        return None
+    a = np.asarray(v)
+    return (a.dtype.str, a.shape, a.tobytes())
+
+
+def _input_key(
+    state: MapState, node: NodeTrack, source: GeomSource, g: AnchorGeom | None
+) -> tuple[object, ...]:
+    """Everything :func:`_snapshot_node` reads of a node, by value: equal keys give equal messages."""
+    lg = node.local_geom(source)
+    if lg is not None:
+        T = state.poses.T_world_kf(lg.kf_id)
+        world: tuple[object, ...] = (
+            0,
+            _value(lg.centroid),
+            _value(lg.box_min),
+            _value(lg.box_max),
+            _value(T),
+        )
+    else:
+        world = (
+            1,
+            _value(node.centroid_world_est),
+            _value(node.box_min_world_est),
+            _value(node.box_max_world_est),
+        )
+    anchor = None if g is None else (g.kf_id, _value(g.centroid), _value(g.box_min), _value(g.box_max))
+    return (
+        node.node_id,
+        node.label,
+        node.role,
+        source,
+        node.obs_count,
+        node.stable,
+        node.first_seen_frame,
+        node.last_seen_frame,
+        anchor,
+        world,
+    )
+
+
 def _snapshot_node(state: MapState, node: NodeTrack, cache: _SnapshotCache | None = None) -> SnapshotNode:
     source = state.geom_source(node)
     anchored = node.stable and node.anchor is not None and node.anchor.kf_id in state.poses
     g = node.anchor if anchored else None
+    hit = cache.nodes.get(node.node_id) if cache is not None else None
+    inputs = _input_key(state, node, source, g) if cache is not None else None
+    if cache is not None and hit is not None and hit[0] == inputs:
+        # the same inputs: the world readout and every field would come out the same
+        cache.next_nodes[node.node_id] = hit
+        return hit[2]
     centroid, box = _world_readout(state, node, source)
     args = (
         node.node_id,
@@ -96,9 +146,8 @@ def _snapshot_node(state: MapState, node: NodeTrack, cache: _SnapshotCache | Non
         args[11:],
         struct.pack("18d", *args[5], *args[6], *args[7], *args[8], *args[9], *args[10]),
     )
-    hit = cache.nodes.get(node.node_id)
-    msg = hit[1] if hit is not None and hit[0] == key else SnapshotNode(*args)
-    cache.next_nodes[node.node_id] = (key, msg)
+    msg = hit[2] if hit is not None and hit[1] == key else SnapshotNode(*args)
+    cache.next_nodes[node.node_id] = (inputs, key, msg)
     return msg
 
 
@@ -107,12 +156,14 @@ class _SnapshotCache:
     """The previous snapshot's node and edge messages, reused where their content is unchanged.
 
     Messages are immutable, so a snapshot may share them with the last one; building one is the
-    larger part of a snapshot's cost. Kept in ``state.snapshot_cache``.
+    larger part of a snapshot's cost. A node's entry is (its inputs by value, the message's fields,
+    the message): equal inputs skip the world readout, equal fields the message. Kept in
+    ``state.snapshot_cache``.
     """
 
-    nodes: dict[str, tuple[object, SnapshotNode]] = field(default_factory=dict)
+    nodes: dict[str, tuple[object, object, SnapshotNode]] = field(default_factory=dict)
     edges: dict[tuple[str, str], tuple[PersistentEdge, str, SnapshotEdge]] = field(default_factory=dict)
-    next_nodes: dict[str, tuple[object, SnapshotNode]] = field(default_factory=dict)
+    next_nodes: dict[str, tuple[object, object, SnapshotNode]] = field(default_factory=dict)
     next_edges: dict[tuple[str, str], tuple[PersistentEdge, str, SnapshotEdge]] = field(default_factory=dict)
 
     def advance(self) -> None:

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
+from fslam.map import consolidation
 from fslam.map.consolidation import (
     consolidate,
     delete_node,
     merge_nodes,
     node_quality,
+    pair_geometry,
     prune_orphans,
     purge_labels,
     survivor_order,
@@ -381,3 +385,88 @@ def test_cross_role_merge_drops_edges_whose_roles_no_longer_fit() -> None:
     assert "C2" not in state.edges.local  # C2 → C1 would be an O-C edge between two carriers
     assert state.edges.local["U1"].dst == "C1"  # untouched edges stay
     assert any(ev.edge_id == "oc" and ev.kind is EdgeEventKind.REMOVE for ev in rec.edge_events)
+
+
+def _full_scan(state: MapState, frame: int) -> list[tuple[str, str, str]]:
+    """Consolidation as its docstring states it, scanning the whole ledger in key order (O and U nodes)."""
+    merged: dict[str, str] = {}
+    visited: set[tuple[str, str]] = set()
+    out = []
+
+    def resolve(n: str) -> str:
+        while n in merged:
+            n = merged[n]
+        return n
+
+    for raw in sorted(state.competition):
+        a, b = resolve(raw[0]), resolve(raw[1])
+        key = (a, b) if a < b else (b, a)
+        if a == b or key in visited or a not in state.nodes or b not in state.nodes:
+            continue
+        visited.add(key)
+        if state.competition.get(key, 0) < 1:
+            continue
+        na, nb = state.nodes[key[0]], state.nodes[key[1]]
+        if set(na.observed_frames) & set(nb.observed_frames):
+            continue
+        g = pair_geometry(na, nb)
+        if g is None:
+            continue
+        if g.iou > state.cfg.consolidation.iou_merge:
+            path = "iou_merge"
+        elif na.role is nb.role and g.dist_m < g.half_diag_m:
+            path = "distance_prune"
+        else:
+            continue
+        s, lo = survivor_order(state, na, nb)
+        merge_nodes(state, s.node_id, lo.node_id, frame, path, FrameRecords())
+        merged[lo.node_id] = s.node_id
+        out.append((s.node_id, lo.node_id, path))
+    return out
+
+
+@pytest.mark.parametrize("spatial", [True, False])
+@pytest.mark.parametrize("seed", range(12))
+def test_consolidation_visits_what_a_full_ledger_scan_visits(
+    seed: int, spatial: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Random crowded maps (chains of merges, far nodes, nodes without a box or centroid, zero counts): the merges, in
+    order, and the final ledger equal those of a plain scan of every ledger pair in key order."""
+    rng = np.random.default_rng(seed)
+    state = make_state()
+    ids = []
+    for k in range(70):
+        role = Role.O if rng.random() < 0.6 else Role.U
+        far = rng.random() < 0.2
+        centroid = rng.uniform(-0.4, 0.4, 3) + (np.array([20.0 * (1 + k % 3), 0.0, 0.0]) if far else 0.0)
+        frames = (int(rng.integers(0, 8)),) if rng.random() < 0.3 else (100 + k, 200 + k)
+        n = add_node(
+            state,
+            f"N{k:02d}",
+            role,
+            "chair",
+            centroid=centroid,
+            half=rng.uniform(0.02, 0.3, 3),
+            frames=frames,
+        )
+        u = rng.random()
+        if u < 0.05:
+            n.box_min_world_est = n.box_max_world_est = None
+        elif u < 0.25:
+            n.centroid_world_est = None  # a merge may give it the loser's: its geometry changes
+        elif u < 0.6:
+            n.centroid_world_est = centroid + rng.uniform(-0.4, 0.4, 3)  # the EMAs drift apart
+        ids.append(n.node_id)
+    for i in range(len(ids)):
+        for j in range(i + 1, len(ids)):
+            if rng.random() < 0.5:
+                state.competition[(ids[i], ids[j])] = int(rng.integers(0, 4))
+    # the pairs come from the spatial search, or from the pre-test of every ledger pair
+    monkeypatch.setattr(consolidation, "_SPATIAL_PAIRS_PER_NODE", 0 if spatial else 10**9)
+    expected_state = copy.deepcopy(state)
+    expected = _full_scan(expected_state, 9)
+    got = consolidate(state, 9, FrameRecords())
+    assert len(expected) >= 3  # the case exercises chains of merges
+    assert got == expected
+    assert list(state.competition.items()) == list(expected_state.competition.items())
+    assert sorted(state.nodes) == sorted(expected_state.nodes)
