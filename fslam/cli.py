@@ -192,8 +192,20 @@ def replay(
             help="Skip the frames that damaged chunks cover (recorded in the output's fslam.damage) instead of stopping.",
         ),
     ] = False,
+    recompute_all: Annotated[
+        bool,
+        typer.Option(
+            "--recompute-all",
+            help="Re-run every stage after --from, also those whose inputs and config are unchanged "
+            "(same bytes, slower).",
+        ),
+    ] = False,
 ) -> None:
-    """Replay a log, recomputing a stage and everything after it.
+    """Replay a log, recomputing a stage and every later stage whose inputs or config change.
+
+    A later stage whose config section and read inputs are unchanged (the loop stage when the
+    functional-topology stream is off, after a mapper change) keeps its recorded outputs, which are
+    what it would compute; `--recompute-all` re-runs it anyway.
 
     [bold]Examples[/]
 
@@ -225,6 +237,7 @@ def replay(
                 from_stage=from_stage,
                 standalone=standalone,
                 skip_damaged=skip_damaged,
+                recompute_all=recompute_all,
                 progress=update,
             )
         damage = open_log(result.path, verify_parents=False).files[0].damage_records if skip_damaged else []

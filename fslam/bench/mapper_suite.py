@@ -626,6 +626,7 @@ def _map_replay(path: Path, tmp: Path, cfg: SpeedConfig, say: Callable[[str], No
                 "wall_s": wall,
                 "frames": r.frames,
                 "fps": r.frames / wall if wall > 0 else None,
+                "recomputed": [st.name for st in r.stages if st.mode.value == "replayed"],
                 "stage_ms_per_frame": {k: 1e3 * v / max(r.frames, 1) for k, v in r.stage_wall_s.items()},
                 "size_mb": target.stat().st_size / 1e6,
             }
@@ -879,8 +880,9 @@ def _map_replay_md(m: Mapping[str, Any]) -> list[str]:
     mr = m["best"]
     stages = ", ".join(f"{k} {v:.1f}" for k, v in mr["stage_ms_per_frame"].items())
     rest = 1e3 * mr["wall_s"] / max(mr["frames"], 1) - sum(mr["stage_ms_per_frame"].values())
+    recomputed = ", ".join(mr.get("recomputed", ["map", "loop", "optimize"]))
     return [
-        '`replay(..., from_stage="map")` of the recording (`fslam replay --from map`; map, loop and optimize '
+        f'`replay(..., from_stage="map")` of the recording (`fslam replay --from map`; {recomputed} '
         f"recomputed), reading and writing included, fastest of {len(m['runs'])}: **{mr['fps']:.1f} frames/s** "
         f"({mr['frames']} frames in {mr['wall_s']:.1f} s; target ≥ 100 frames/s). Stage ms/frame: {stages}; "
         f"reading, writing and the rest {rest:.1f} ms/frame; overlay {mr['size_mb']:.1f} MB.",

@@ -180,6 +180,12 @@ class _Engine:
         for spec, stage, rng in zip(self.specs, self.stages, self.rngs, strict=True):
             self._run(spec, stage.step, rng, frame, stamp_ns, available, delivered)
 
+    def schedule(self, frame: int, messages: Mapping[str, Any]) -> None:
+        """Schedule feedback a stage kept from the log recorded at ``frame`` (its recorded apply frame)."""
+        for topic, msg in messages.items():
+            at = int(msg.apply_at_frame) if isinstance(msg, ScheduledFeedback) else frame + 1
+            self.pending.setdefault(at, {})[topic] = msg
+
     def finish(self, frame_count: int, stamp_ns: int, available: dict[str, Any]) -> None:
         """The end-of-run step: ``finish`` of every recomputed stage that has one, in pipeline order.
 
@@ -431,12 +437,20 @@ def replay(
     from_stage: str | None = None,
     standalone: bool = False,
     skip_damaged: bool = False,
+    recompute_all: bool = False,
     progress: Progress | None = None,
 ) -> RunResult:
-    """Replay a log from a stage, recomputing that stage and everything after it.
+    """Replay a log from a stage, recomputing that stage and every later stage whose inputs change.
+
+    A stage after the start stage is re-run when its config section differs from the parent's, or
+    when a topic it reads (:meth:`StageSpec.read_topics` under the new config) or a feedback topic it
+    consumes is written by a re-run stage; otherwise its recorded outputs are what it would compute
+    (same inputs and config, same bytes), so they stay the parent's and its feedback is delivered
+    from the parent's messages at their recorded apply frames. ``recompute_all`` re-runs every later
+    stage anyway.
 
     Every frame is replayed, then the recomputed stages' ``finish``, which sees the parent's end-of-run
-    outputs of the stages before the start stage.
+    outputs of the stages that are not recomputed.
 
     A damaged chunk the replay needs raises :class:`~fslam.log.DamagedChunkError` (naming the file,
     offset, channels and frames); the output is then removed, so the same ``-o`` can be used again.
@@ -453,6 +467,7 @@ def replay(
         from_stage: First recomputed stage (default: a recipe's ``from``, else ``map`` if the pipeline
             has it, else the first stage).
         standalone: Write a full copy instead of an overlay.
+        recompute_all: Re-run every stage from the start stage on, changed inputs or not.
         progress: Called with (frames done, total or None).
     """
     parent = open_log(parent_path)
@@ -475,10 +490,11 @@ def replay(
     if from_stage not in names:
         raise ConfigError(f"--from {from_stage!r}: pipeline {info.pipeline!r} has stages {', '.join(names)}")
     start = names.index(from_stage)
-    kept = pipeline.stages[:start]
-    rerun = pipeline.stages[start:]
+    before = pipeline.stages[:start]
     base_d, new_d = config_to_dict(base), config_to_dict(cfg)
-    for section in ["run", "source", *[s.name for s in kept]]:
+    rerun = _stages_to_rerun(pipeline, cfg, start, base_d, new_d, recompute_all=recompute_all)
+    kept = [s for s in pipeline.stages if s not in rerun]
+    for section in ["run", "source", *[s.name for s in before]]:
         if base_d[section] != new_d[section]:
             changed = sorted(k for k in new_d[section] if base_d[section].get(k) != new_d[section].get(k))
             raise ConfigError(
@@ -494,8 +510,12 @@ def replay(
     recorded = {s.name: s.simulated for s in info.stages}
     stages = tuple(
         [StageRun("source", StageMode.FROM_LOG)]
-        + [StageRun(s.name, StageMode.FROM_LOG, recorded.get(s.name, ())) for s in kept]
-        + [StageRun(s.name, StageMode.REPLAYED, s.simulated(getattr(cfg, s.name))) for s in rerun]
+        + [
+            StageRun(s.name, StageMode.REPLAYED, s.simulated(getattr(cfg, s.name)))
+            if s in rerun
+            else StageRun(s.name, StageMode.FROM_LOG, recorded.get(s.name, ()))
+            for s in pipeline.stages
+        ]
     )
     owned = tuple(t for s in rerun for t in stage_topics(s))
     run_info = RunInfo(
@@ -518,9 +538,14 @@ def replay(
     cassette = Cassette(mode, secrets=_secrets_of(cfg), census=tape.census)
     tape.cassette = cassette
     read_topics = {FRAME_TOPIC}
-    kept_outputs = {SENSOR_TOPIC, *source_spec.outputs, *[t for s in kept for t in s.outputs]}
-    for s in rerun:
-        read_topics |= (set(s.inputs) if s.inputs else kept_outputs) & kept_outputs
+    order = {s.name: i for i, s in enumerate(pipeline.stages)}
+    for s in rerun:  # what each re-run stage reads of the log: outputs of the source and earlier kept stages
+        earlier = {SENSOR_TOPIC, *source_spec.outputs}
+        earlier |= {t for k in kept if order[k.name] < order[s.name] for t in k.outputs}
+        read_topics |= (set(s.inputs) if s.inputs else earlier) & earlier
+    # feedback from stages kept from the log (map's pose updates when optimize is not re-run)
+    kept_feedback = {t for s in rerun for t in s.feedback} & {t for k in kept for t in k.outputs}
+    read_topics |= kept_feedback
     if not skip_damaged:
         lost = parent.lost(p for lt in read_topics for p in _physical(parent, lt))
         if lost:
@@ -553,7 +578,9 @@ def replay(
                 finish_damaged = finish_damaged or bundle.frame == total
                 passed.append(bundle.frame)
                 continue
+            recorded_feedback = {t: available.pop(t) for t in kept_feedback if t in available}
             engine.step(bundle.frame, bundle.stamp_ns, available)
+            engine.schedule(bundle.frame, recorded_feedback)
             writer.end_frame(bundle.frame)
             done.append(bundle.frame)
             last_stamp = bundle.stamp_ns
@@ -598,6 +625,34 @@ def replay(
     writer.close({"frames": str(len(done)) if skip_damaged else str(n), "status": status.value, **end})
     wall = {k: v / 1e9 for k, v in engine.wall_ns.items()}
     return RunResult(out_path, n, status, stages, wall)
+
+
+def _stages_to_rerun(
+    pipeline: PipelineSpec,
+    cfg: Any,
+    start: int,
+    base_d: Mapping[str, Any],
+    new_d: Mapping[str, Any],
+    *,
+    recompute_all: bool,
+) -> list[StageSpec]:
+    """The start stage and every later stage whose config, read inputs or feedback change (a fixpoint)."""
+    later = pipeline.stages[start:]
+    if recompute_all:
+        return list(later)
+    rerun = [later[0]]
+    changed = True
+    while changed:
+        changed = False
+        written = {t for s in rerun for t in s.outputs}
+        for s in later[1:]:
+            if s in rerun:
+                continue
+            reads = set(s.read_topics(getattr(cfg, s.name))) | set(s.feedback)
+            if base_d.get(s.name) != new_d.get(s.name) or reads & written or not s.inputs:
+                rerun.append(s)
+                changed = True
+    return sorted(rerun, key=pipeline.stages.index)
 
 
 #: Frames of cassette records a streaming replay loads ahead of the frame it steps, and how long an

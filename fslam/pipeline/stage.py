@@ -20,6 +20,7 @@ import numpy as np
 
 from fslam.msgs import Frame
 from fslam.pipeline.cassette import Cassette, CassetteResponse
+from fslam.pipeline.errors import StageError
 
 __all__ = [
     "ClosingSource",
@@ -141,6 +142,9 @@ class StageSpec:
         doc: One line on what the stage does.
         simulated: The back ends a config of the stage simulates (``("tagger", "LLM")``), recorded in
             the log's run info so that ``fslam info`` can say so.
+        reads: The ``inputs`` a config of the stage actually reads (default: all of them). A replay
+            re-runs a stage after its start stage only when one of these, a feedback topic or its config
+            section comes out changed; otherwise its recorded outputs are its outputs (docs/replay.md).
     """
 
     name: str
@@ -151,6 +155,19 @@ class StageSpec:
     feedback: tuple[str, ...] = ()
     doc: str = ""
     simulated: Callable[[Any], tuple[str, ...]] = _none_simulated
+    reads: Callable[[Any], tuple[str, ...]] | None = None
+
+    def read_topics(self, config: Any) -> tuple[str, ...]:
+        """The inputs this config of the stage reads (:attr:`reads`, else every declared input)."""
+        if self.reads is None:
+            return self.inputs
+        got = tuple(self.reads(config))
+        extra = [t for t in got if t not in self.inputs]
+        if extra:
+            raise StageError(
+                f"stage '{self.name}': reads {', '.join(extra)}, which it does not declare as inputs"
+            )
+        return got
 
 
 class Source(Protocol):

@@ -92,7 +92,8 @@ def test_replay_from_help_says_what_happens(
 ) -> None:
     """--from defaults to map when the pipeline has it, else to its first stage (as the help says)."""
     h = cli("replay", "--help").stdout
-    assert "else map when the" in h and "else its first stage" in h
+    h = " ".join("".join(" " if c in "│╭╮╰╯─" else c for c in h).split())  # unwrap the option table
+    assert "else map when the pipeline has it, else its first stage" in h, h
     r = cli("replay", toy_log, "-o", tmp_path / "r.mcap")
     assert r.exit_code == 0 and "(alpha, beta, gamma recomputed)" in r.stdout, r.stdout
 

@@ -291,6 +291,13 @@ class LoopStage(Stage):
         )
 
 
+def _reads(cfg: LoopConfig) -> tuple[str, ...]:
+    """The mapper's signatures are read only by the functional-topology stream."""
+    if cfg.functional.enabled:
+        return ("/track/result", "/track/features", SIGNATURE_TOPIC)
+    return ("/track/result", "/track/features")
+
+
 LOOP = StageSpec(
     name="loop",
     config_type=LoopConfig,
@@ -301,5 +308,6 @@ LOOP = StageSpec(
     },
     factory=LoopStage,
     inputs=("/track/result", "/track/features", SIGNATURE_TOPIC),
+    reads=_reads,
     doc="Visual (bag of words) and functional-topology (graphlet) loop candidates, geometric verification.",
 )
