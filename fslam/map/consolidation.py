@@ -16,6 +16,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from fslam.graph.model import LOCAL_EDGE_ROLES
 from fslam.map.graph import PersistentEdge
@@ -567,8 +568,6 @@ def _carrier_gate(state: MapState, survivor: NodeTrack, loser: NodeTrack, g: Pai
 def _ball_pairs(points: np.ndarray, radius: np.ndarray, p: float) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs ``(i, j)``, ``i ≠ j``, of the points ``j`` within ``radius[i]`` of point ``i``
     (Minkowski ``p`` norm), through a k-d tree."""
-    from scipy.spatial import cKDTree  # scipy is heavy: imported on the first consolidation
-
     n = len(points)
     hits = cKDTree(points).query_ball_point(points, radius, p=p, return_sorted=False)
     sizes = np.fromiter((len(h) for h in hits), dtype=np.int64, count=n)
