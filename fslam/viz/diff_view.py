@@ -195,39 +195,14 @@ def _log_nodes(rr: Any, rec: Any, result: RunDiff, view: DisplayFrame) -> dict[s
     unchanged = [v for k, v in sorted(g.b.nodes.items()) if k not in added and k not in changed_b]
     counts = dict.fromkeys(DIFF_CLASS, 0)
     base = "/diff/world/nodes"
-    vs = _boxed(unchanged)
-    counts["unchanged"] = _boxes(
-        rr,
-        rec,
-        view,
-        f"{base}/unchanged",
-        vs,
-        "unchanged",
-        [f"{v.label} {v.node_id}" for v in vs],
-        DIFF_COLOR["unchanged"],
-    )
-    vs = _boxed(g.added_nodes)
-    counts["added"] = _boxes(
-        rr,
-        rec,
-        view,
-        f"{base}/added",
-        vs,
-        "added",
-        [f"+ {v.label} {v.node_id}" for v in vs],
-        DIFF_COLOR["added"],
-    )
-    vs = _boxed(g.removed_nodes)
-    counts["removed"] = _boxes(
-        rr,
-        rec,
-        view,
-        f"{base}/removed",
-        vs,
-        "removed",
-        [f"− {v.label} {v.node_id}" for v in vs],
-        DIFF_COLOR["removed"],
-    )
+    for status, views, mark in (
+        ("unchanged", unchanged, ""),
+        ("added", g.added_nodes, "+ "),
+        ("removed", g.removed_nodes, "− "),
+    ):
+        vs = _boxed(views)
+        labels = [f"{mark}{v.label} {v.node_id}" for v in vs]
+        counts[status] = _boxes(rr, rec, view, f"{base}/{status}", vs, status, labels, DIFF_COLOR[status])
     changes = list(g.changed_nodes)
     in_b = [g.b.nodes[c.b] for c in changes]
     in_a = [g.a.nodes[c.a] for c in changes]
