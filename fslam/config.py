@@ -27,6 +27,7 @@ from typing import Any, TypeVar
 from fslam.errors import ConfigError
 
 __all__ = [
+    "MOVED_KEYS",
     "RangeError",
     "SettingInfo",
     "apply_overrides",
@@ -35,6 +36,7 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "iter_settings",
+    "migrate_moved_keys",
     "parse_set",
     "setting",
     "strip_redacted",
@@ -316,4 +318,60 @@ def strip_redacted(data: Mapping[str, Any]) -> dict[str, Any]:
             out[k] = strip_redacted(v)
         elif v != REDACTED:
             out[k] = v
+    return out
+
+
+# -- keys that moved ---------------------------------------------------------------------------------
+
+#: Config keys (sections or leaves) that moved: old dotted key -> new dotted key. Recipes, ``--set``
+#: and the recorded configs of older logs that use an old key are read as if they used the new one.
+MOVED_KEYS: Mapping[str, str] = types.MappingProxyType(
+    {
+        # the 2D relation rules run on every segmenter's output, not only the simulated one's
+        "perceive.sim_segmenter.rules": "perceive.rules",
+    }
+)
+
+
+_ABSENT = object()
+
+
+def _copy_tables(data: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: _copy_tables(v) if isinstance(v, Mapping) else v for k, v in data.items()}
+
+
+def _pop_key(data: dict[str, Any], parts: list[str]) -> Any:
+    table: Any = data
+    for p in parts[:-1]:
+        table = table.get(p) if isinstance(table, dict) else None
+    if not isinstance(table, dict) or parts[-1] not in table:
+        return _ABSENT
+    return table.pop(parts[-1])
+
+
+def migrate_moved_keys(overrides: Mapping[str, Any], *, source: str) -> dict[str, Any]:
+    """A copy of nested ``overrides`` with every key of :data:`MOVED_KEYS` moved to its new place.
+
+    Args:
+        overrides: Nested mapping of config keys (a recipe's tables, or a log's recorded config).
+        source: Where the overrides come from, used in errors.
+
+    Raises:
+        ConfigError: ``overrides`` set a moved key at both its old and its new place.
+    """
+    out = _copy_tables(overrides)
+    for old, new in MOVED_KEYS.items():
+        value = _pop_key(out, old.split("."))
+        if value is _ABSENT:
+            continue
+        *parents, leaf = new.split(".")
+        table = out
+        for p in parents:
+            nxt = table.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"{source}: '{old}' moved to '{new}', but '{p}' is not a section there")
+            table = nxt
+        if leaf in table:
+            raise ConfigError(f"{source}: sets both '{old}' and '{new}' (the key moved to '{new}'); keep one")
+        table[leaf] = value
     return out

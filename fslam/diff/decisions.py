@@ -32,7 +32,9 @@ from typing import Any
 
 import numpy as np
 
+from fslam.config import migrate_moved_keys
 from fslam.diff.errors import DiffError
+from fslam.errors import ConfigError
 from fslam.log.reader import Log, RawMessage
 from fslam.log.topics import TopicReader
 from fslam.msgs import (
@@ -368,8 +370,12 @@ def flatten_config(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def config_changes(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[ConfigChange, ...]:
-    """The dotted keys whose values differ between two resolved configs, sorted by key."""
-    fa, fb = flatten_config(a), flatten_config(b)
+    """The dotted keys whose values differ between two resolved configs, sorted by key.
+
+    Keys that moved between fslam versions (:data:`fslam.config.MOVED_KEYS`) are compared at their new
+    place, so an older log's config does not differ from a newer one's by a key's location alone.
+    """
+    fa, fb = flatten_config(_migrated(a, "A")), flatten_config(_migrated(b, "B"))
     out = []
     for k in sorted(set(fa) | set(fb)):
         x, y = fa.get(k, _MISSING), fb.get(k, _MISSING)
@@ -377,6 +383,13 @@ def config_changes(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[ConfigCh
             only = "b" if x is _MISSING else "a" if y is _MISSING else None
             out.append(ConfigChange(k, None if x is _MISSING else x, None if y is _MISSING else y, only))
     return tuple(out)
+
+
+def _migrated(config: Mapping[str, Any], side: str) -> Mapping[str, Any]:
+    try:
+        return migrate_moved_keys(config, source=f"run {side}'s recorded config")
+    except ConfigError:  # a recorded config with both places set: compare it as recorded
+        return config
 
 
 @dataclass(frozen=True)

@@ -18,11 +18,18 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import fslam
-from fslam.config import apply_overrides, apply_set, check_range, parse_set, setting
+from fslam.config import (
+    MOVED_KEYS,
+    apply_overrides,
+    apply_set,
+    check_range,
+    migrate_moved_keys,
+    parse_set,
+    setting,
+)
 from fslam.errors import ConfigError
 from fslam.log.writer import LogConfig
 from fslam.pipeline.cassette import CassetteConfig
@@ -47,15 +54,6 @@ __all__ = [
 ]
 
 _RESERVED = ("preset", "replay")
-
-#: Config keys (sections or leaves) that moved: old dotted key -> new dotted key. Recipes, ``--set``
-#: and the recorded configs of older logs that use an old key are read as if they used the new one.
-MOVED_KEYS: Mapping[str, str] = MappingProxyType(
-    {
-        # the 2D relation rules run on every segmenter's output, not only the simulated one's
-        "perceive.sim_segmenter.rules": "perceive.rules",
-    }
-)
 
 
 @dataclass(frozen=True)
@@ -137,50 +135,6 @@ def load_recipe(path: str | Path) -> Recipe:
             if k not in allowed:
                 raise ConfigError(f"{p}: unknown key '{name}.{k}' (allowed: {', '.join(sorted(allowed))})")
     return Recipe(str(p), data, preset, replay)
-
-
-_ABSENT = object()
-
-
-def _copy_tables(data: Mapping[str, Any]) -> dict[str, Any]:
-    return {k: _copy_tables(v) if isinstance(v, Mapping) else v for k, v in data.items()}
-
-
-def _pop_key(data: dict[str, Any], parts: list[str]) -> Any:
-    table: Any = data
-    for p in parts[:-1]:
-        table = table.get(p) if isinstance(table, dict) else None
-    if not isinstance(table, dict) or parts[-1] not in table:
-        return _ABSENT
-    return table.pop(parts[-1])
-
-
-def migrate_moved_keys(overrides: Mapping[str, Any], *, source: str) -> dict[str, Any]:
-    """A copy of nested ``overrides`` with every key of :data:`MOVED_KEYS` moved to its new place.
-
-    Args:
-        overrides: Nested mapping of config keys (a recipe's tables, or a log's recorded config).
-        source: Where the overrides come from, used in errors.
-
-    Raises:
-        ConfigError: ``overrides`` set a moved key at both its old and its new place.
-    """
-    out = _copy_tables(overrides)
-    for old, new in MOVED_KEYS.items():
-        value = _pop_key(out, old.split("."))
-        if value is _ABSENT:
-            continue
-        *parents, leaf = new.split(".")
-        table = out
-        for p in parents:
-            nxt = table.setdefault(p, {})
-            if not isinstance(nxt, dict):
-                raise ConfigError(f"{source}: '{old}' moved to '{new}', but '{p}' is not a section there")
-            table = nxt
-        if leaf in table:
-            raise ConfigError(f"{source}: sets both '{old}' and '{new}' (the key moved to '{new}'); keep one")
-        table[leaf] = value
-    return out
 
 
 def _moved_key(key: str) -> str:

@@ -204,6 +204,16 @@ def test_config_changes_name_every_differing_key() -> None:
     ]
 
 
+def test_config_changes_compare_moved_keys_at_their_new_place() -> None:
+    """An older log's perceive.sim_segmenter.rules is perceive.rules in a newer one: no change by location
+    alone, while a changed value under the moved key is still reported at its new name."""
+    old = {"perceive": {"sim_segmenter": {"seed_offset": 1, "rules": {"nms_iou": 0.5}}}}
+    new = {"perceive": {"sim_segmenter": {"seed_offset": 1}, "rules": {"nms_iou": 0.5}}}
+    assert config_changes(old, new) == ()
+    changed = {"perceive": {"sim_segmenter": {"seed_offset": 1}, "rules": {"nms_iou": 0.6}}}
+    assert [(c.key, c.a, c.b) for c in config_changes(old, changed)] == [("perceive.rules.nms_iou", 0.5, 0.6)]
+
+
 def test_geometry_is_recomposed_from_the_latest_keyframe_poses(kitchen: Path) -> None:
     """Anchored nodes are placed as fslam eval places them (node_world_box under keyframe_poses)."""
     from fslam.eval.log_eval import keyframe_poses, node_world_box
