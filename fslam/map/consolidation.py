@@ -467,6 +467,30 @@ def _pair_geometry(a: _NodeBox, b: _NodeBox) -> PairGeometry | None:
 _GEOM_EPS = 1e-9
 
 
+def _certain_rejects(
+    lo: np.ndarray,
+    hi: np.ndarray,
+    centre: np.ndarray,
+    role: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    iou_merge: float,
+    eps: float,
+) -> np.ndarray:
+    """Pairs (i, j) of world boxes that fail both merge paths by more than ``eps``: IoU at most
+    ``iou_merge - eps``, and a different role or centres farther apart than the smaller half-diagonal."""
+    with np.errstate(all="ignore"):
+        inter = np.prod(np.clip(np.minimum(hi[i], hi[j]) - np.maximum(lo[i], lo[j]), 0.0, None), axis=1)
+        vol = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
+        union = vol[i] + vol[j] - inter
+        iou = np.where(union > 0.0, inter / np.where(union > 0.0, union, 1.0), 0.0)
+        half = 0.5 * np.sqrt(((hi - lo) ** 2).sum(axis=1))
+        half_pair = np.minimum(half[i], half[j])
+        dist = np.sqrt(((centre[i] - centre[j]) ** 2).sum(axis=1))
+        far = dist >= half_pair + eps * (1.0 + half_pair)
+        return (iou <= iou_merge - eps) & ((role[i] != role[j]) | far)
+
+
 def _certain_geometry_rejects(state: MapState, pairs: list[tuple[str, str]]) -> set[tuple[str, str]]:
     """Ledger pairs whose world EMA boxes fail both merge paths by more than :data:`_GEOM_EPS`.
 
@@ -507,16 +531,7 @@ def _certain_geometry_rejects(state: MapState, pairs: list[tuple[str, str]]) -> 
     role = np.array([n.role.value for n in boxed])
     i = np.array([rows[p[0]] for p in both])
     j = np.array([rows[p[1]] for p in both])
-    with np.errstate(all="ignore"):
-        inter = np.prod(np.clip(np.minimum(hi[i], hi[j]) - np.maximum(lo[i], lo[j]), 0.0, None), axis=1)
-        vol = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
-        union = vol[i] + vol[j] - inter
-        iou = np.where(union > 0.0, inter / np.where(union > 0.0, union, 1.0), 0.0)
-        half = 0.5 * np.sqrt(((hi - lo) ** 2).sum(axis=1))
-        half_pair = np.minimum(half[i], half[j])
-        dist = np.sqrt(((centre[i] - centre[j]) ** 2).sum(axis=1))
-        far = dist >= half_pair + _GEOM_EPS * (1.0 + half_pair)
-        reject = (iou <= state.cfg.consolidation.iou_merge - _GEOM_EPS) & ((role[i] != role[j]) | far)
+    reject = _certain_rejects(lo, hi, centre, role, i, j, state.cfg.consolidation.iou_merge, _GEOM_EPS)
     out.update(p for p, r in zip(both, reject.tolist(), strict=True) if r)
     return out
 
@@ -623,17 +638,7 @@ def _near_pairs(state: MapState) -> tuple[list[str], np.ndarray, list[str]]:
     codes = np.unique(np.concatenate([boxes, balls]))
     # the pre-test itself, with a slack a hundred times its own: what it keeps, this keeps
     i, j = codes // n, codes % n
-    with np.errstate(all="ignore"):
-        inter = np.prod(np.clip(np.minimum(hi[i], hi[j]) - np.maximum(lo[i], lo[j]), 0.0, None), axis=1)
-        vol = np.prod(np.clip(hi - lo, 0.0, None), axis=1)
-        union = vol[i] + vol[j] - inter
-        iou = np.where(union > 0.0, inter / np.where(union > 0.0, union, 1.0), 0.0)
-        half = 0.5 * np.sqrt(((hi - lo) ** 2).sum(axis=1))
-        half_pair = np.minimum(half[i], half[j])
-        dist = np.sqrt(((c[i] - c[j]) ** 2).sum(axis=1))
-        eps = 100.0 * _GEOM_EPS
-        far = dist >= half_pair + eps * (1.0 + half_pair)
-        reject = (iou <= state.cfg.consolidation.iou_merge - eps) & ((role[i] != role[j]) | far)
+    reject = _certain_rejects(lo, hi, c, role, i, j, state.cfg.consolidation.iou_merge, 100.0 * _GEOM_EPS)
     return ids, codes[~reject], odd
 
 

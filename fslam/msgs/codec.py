@@ -322,7 +322,8 @@ def file_descriptor_set(cls: type) -> descriptor_pb2.FileDescriptorSet:
     return fds
 
 
-def _array_to_pb(sub: Any, a: np.ndarray) -> None:
+def _array_header(sub: Any, a: Any) -> np.dtype:
+    """Check an array for encoding, write its dtype and shape into ``sub``; its little-endian dtype."""
     if not isinstance(a, np.ndarray):
         raise MessageError(f"expected a numpy array, got {type(a).__name__}")
     if a.dtype.hasobject:
@@ -330,6 +331,11 @@ def _array_to_pb(sub: Any, a: np.ndarray) -> None:
     dt = a.dtype.newbyteorder("<") if a.dtype.byteorder == ">" else a.dtype
     sub.dtype = dt.str
     sub.shape.extend(a.shape)
+    return dt
+
+
+def _array_to_pb(sub: Any, a: np.ndarray) -> None:
+    dt = _array_header(sub, a)
     sub.data = np.ascontiguousarray(a, dtype=dt).tobytes()
 
 
@@ -353,15 +359,9 @@ def _narrow_dtype(a: np.ndarray) -> np.dtype | None:
 
 
 def _compact_to_pb(sub: Any, a: np.ndarray) -> None:
-    if not isinstance(a, np.ndarray):
-        raise MessageError(f"expected a numpy array, got {type(a).__name__}")
-    if a.dtype.hasobject:
-        raise MessageError("object arrays cannot be encoded")
     import zstandard
 
-    dt = a.dtype.newbyteorder("<") if a.dtype.byteorder == ">" else a.dtype
-    sub.dtype = dt.str
-    sub.shape.extend(a.shape)
+    dt = _array_header(sub, a)
     stored = _narrow_dtype(a)
     raw = np.ascontiguousarray(a, dtype=dt if stored is None else stored).tobytes()
     if stored is not None:
