@@ -131,6 +131,11 @@ def _toml_ready(obj: Any) -> Any:
     return obj
 
 
+def _apply_frame(msg: Any, frame: int) -> int:
+    """The frame a feedback message produced at ``frame`` applies at (its own, else the next frame)."""
+    return int(msg.apply_at_frame) if isinstance(msg, ScheduledFeedback) else frame + 1
+
+
 class _Engine:
     """Steps the recomputed stages of one run frame by frame and writes their outputs."""
 
@@ -183,8 +188,7 @@ class _Engine:
     def schedule(self, frame: int, messages: Mapping[str, Any]) -> None:
         """Schedule feedback a stage kept from the log recorded at ``frame`` (its recorded apply frame)."""
         for topic, msg in messages.items():
-            at = int(msg.apply_at_frame) if isinstance(msg, ScheduledFeedback) else frame + 1
-            self.pending.setdefault(at, {})[topic] = msg
+            self.pending.setdefault(_apply_frame(msg, frame), {})[topic] = msg
 
     def finish(self, frame_count: int, stamp_ns: int, available: dict[str, Any]) -> None:
         """The end-of-run step: ``finish`` of every recomputed stage that has one, in pipeline order.
@@ -259,7 +263,7 @@ class _Engine:
             writer.write(topic, msg, stage=spec.name)
             available[topic] = msg
             if topic in self.feedback_topics:
-                at = int(msg.apply_at_frame) if isinstance(msg, ScheduledFeedback) else frame + 1
+                at = _apply_frame(msg, frame)
                 if at <= frame:
                     raise StageError(f"{where}: {topic} applies at frame {at}, which is not in the future")
                 self.pending.setdefault(at, {})[topic] = msg
