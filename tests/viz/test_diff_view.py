@@ -89,6 +89,7 @@ def test_boxes_are_split_by_diff_status(tiny_run: Path, diffed: tuple[Path, dict
     store = _store(rrd)
     base = "/diff/world/nodes"
     boxed = [n for n in g["nodes_added"] if n["box_min"] is not None]
+    assert boxed, "the fixture's ablation adds nodes with boxes"
     assert _ids(_static(store, f"{base}/added", "Boxes3D:labels")) == [n["node_id"] for n in boxed]
     removed = [n["node_id"] for n in g["nodes_removed"] if n["box_min"] is not None]
     assert _ids(_static(store, f"{base}/removed", "Boxes3D:labels")) == removed
@@ -112,16 +113,29 @@ def test_boxes_are_split_by_diff_status(tiny_run: Path, diffed: tuple[Path, dict
             assert f["field"] in lab
 
 
-def test_edges_and_graph_view_hold_the_union(diffed: tuple[Path, dict[str, Any]]) -> None:
+def test_edges_and_graph_view_hold_the_union(
+    tiny_run: Path, ablation: Path, diffed: tuple[Path, dict[str, Any]]
+) -> None:
     """Edge arrows per status; the graph view holds B's nodes plus A's removed nodes, coloured by status."""
+    from fslam.diff.graph import load_graph
+    from fslam.log import open_log
+
     rrd, doc = diffed
     g = doc["graph"]
     store = _store(rrd)
-    for status, key in (("added", "edges_added"), ("removed", "edges_removed")):
-        labels = _static(store, f"/diff/world/edges/{status}", "Arrows3D:labels")
-        want = [f"{e['edge_type']} {e['relation_text']}".strip() for e in g[key]]
-        # arrows are drawn for the edges whose two ends have geometry
-        assert set(labels) <= {("+ " if status == "added" else "− ") + w for w in want}
+    for status, key, log in (("added", "edges_added", ablation), ("removed", "edges_removed", tiny_run)):
+        view = load_graph(open_log(log))
+        assert view is not None
+        placed = {k for k, n in view.nodes.items() if n.centroid is not None or n.box_min is not None}
+        # an arrow for each such edge whose two ends have geometry in their run, in the diff's order
+        mark = "+ " if status == "added" else "− "
+        want = [
+            f"{mark}{e['edge_type']} {e['relation_text']}".strip()
+            for e in g[key]
+            if e["src"] in placed and e["dst"] in placed
+        ]
+        assert want, f"the fixture's ablation has {status} edges between placed nodes"
+        assert _static(store, f"/diff/world/edges/{status}", "Arrows3D:labels") == want
     ids = _static(store, "/diff/graph", "GraphNodes:node_ids")
     assert len(ids) == g["b"]["nodes"] + g["counts"]["nodes_removed"]
     assert {f"A:{n['node_id']}" for n in g["nodes_removed"]} <= set(ids)
