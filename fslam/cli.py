@@ -482,6 +482,19 @@ def diff(
     raise typer.Exit(0 if result.identical else 1)
 
 
+_E = TypeVar("_E", bound=enum.Enum)
+
+
+def _choice(cls: type[_E], value: str, option: str) -> _E:
+    """``cls(value)``, or a usage error (exit 2) naming the option and its choices: ``a, b or c``."""
+    try:
+        return cls(value)
+    except ValueError:
+        names = [str(m.value) for m in cls]
+        expected = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+        raise typer.BadParameter(f"{value!r}: expected {expected}", param_hint=option) from None
+
+
 class _WhyKind(enum.StrEnum):
     NODE = "node"
     LOOP = "loop"
@@ -683,22 +696,9 @@ def ate(
         read_tum_trajectory,
     )
 
-    try:
-        fmt = TrajectoryFormat(gt_format)
-    except ValueError:
-        raise typer.BadParameter(
-            f"{gt_format!r}: expected auto, tum or log", param_hint="--gt-format"
-        ) from None
-    try:
-        mode = AlignMode(align)
-    except ValueError:
-        raise typer.BadParameter(f"{align!r}: expected sim3, se3 or none", param_hint="--align") from None
-    try:
-        pairing = Association(association)
-    except ValueError:
-        raise typer.BadParameter(
-            f"{association!r}: expected one_to_one or nearest", param_hint="--association"
-        ) from None
+    fmt = _choice(TrajectoryFormat, gt_format, "--gt-format")
+    mode = _choice(AlignMode, align, "--align")
+    pairing = _choice(Association, association, "--association")
     try:
         cfg = AteConfig(align=mode, max_diff_s=t_max_diff, offset_s=t_offset, association=pairing)
         g = read_ground_truth(gt, fmt, fps=gt_fps)
@@ -777,12 +777,7 @@ def eval_(
     from fslam.eval.log_eval import LogEvalConfig, evaluate_log
     from fslam.log import open_log
 
-    try:
-        fmt = TrajectoryFormat(gt_format)
-    except ValueError:
-        raise typer.BadParameter(
-            f"{gt_format!r}: expected auto, tum or log", param_hint="--gt-format"
-        ) from None
+    fmt = _choice(TrajectoryFormat, gt_format, "--gt-format")
     try:
         cfg = apply_set(LogEvalConfig(), list(set_ or []))
         opened = open_log(log)
