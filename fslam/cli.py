@@ -106,8 +106,18 @@ def _resolve_recording(spec: str) -> tuple[str, str, list[Any]]:
 
 
 def _stage_list(stages: list[tuple[str, str, Any]]) -> str:
-    """``source (live), perceive (live; simulated tagger, LLM, segmenter), ...``."""
-    return ", ".join(f"{n} ({m}{'; simulated ' + ', '.join(sim) if sim else ''})" for n, m, sim in stages)
+    """``source (live), perceive (live; files tagger, segmenter; simulated LLM), ...``.
+
+    Each stage's ``(back end, kind)`` pairs are grouped by kind, kinds in order of first appearance.
+    """
+
+    def kinds(backends: Any) -> str:
+        groups: dict[str, list[str]] = {}
+        for name, kind in backends:
+            groups.setdefault(str(kind), []).append(name)
+        return "".join(f"; {k} {', '.join(names)}" for k, names in groups.items())
+
+    return ", ".join(f"{n} ({m}{kinds(b)})" for n, m, b in stages)
 
 
 @app.command()
@@ -156,7 +166,7 @@ def record(
         raise _fail(exc) from None
     note = "" if result.status == "complete" else f" ({result.status}; the log is complete)"
     out.print(f"recorded {result.frames} frames to {result.path}{note}")
-    out.print("stages: " + _stage_list([(s.name, s.mode.value, s.simulated) for s in result.stages]))
+    out.print("stages: " + _stage_list([(s.name, s.mode.value, s.backends) for s in result.stages]))
 
 
 @app.command()
@@ -289,7 +299,7 @@ def info(
         f"{li.frames} frames, {li.message_count} messages, {li.duration_s:.2f} s"
         + (f", end: {li.end_status}" if li.end_status else "")
     )
-    out.print("stages: " + _stage_list([(n, m, li.simulated.get(n, ())) for n, m in li.stages]))
+    out.print("stages: " + _stage_list([(n, m, li.backends.get(n, {}).items()) for n, m in li.stages]))
     if len(li.chain) > 1:
         out.print(
             "overlay chain: "

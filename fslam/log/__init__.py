@@ -13,11 +13,12 @@ from fslam.log.errors import (
     SchemaVersionError,
 )
 from fslam.log.reader import ChannelInfo, FrameBundle, Log, LogFile, RawMessage, file_sha256, open_log
-from fslam.log.runinfo import FORMAT_VERSION, ParentRef, RunInfo, StageMode, StageRun
+from fslam.log.runinfo import FORMAT_VERSION, BackendKind, ParentRef, RunInfo, StageMode, StageRun
 from fslam.log.writer import Compression, LogConfig, LogWriter
 
 __all__ = [
     "FORMAT_VERSION",
+    "BackendKind",
     "ChannelDef",
     "ChannelInfo",
     "Compression",

@@ -49,6 +49,9 @@ class LogInfo:
         stages: (stage, mode) in order.
         simulated: The simulated back ends of each stage that recorded them (logs before fslam kept
             them have none).
+        backends: Each stage's back ends and their kind (``real``, ``files``, ``oracle``,
+            ``simulated``), in the stage's order; logs before fslam kept the kinds list only the
+            simulated ones.
         chain: The overlay chain, newest first: (path, created_by, overlay, from_stage).
         channels: Per-channel summary.
         message_count: Messages over all channels.
@@ -83,6 +86,7 @@ class LogInfo:
     end_status: str
     finish_frame: int | None = None
     damage: list[dict[str, Any]] = field(default_factory=list)
+    backends: dict[str, dict[str, str]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-serialisable form."""
@@ -120,6 +124,7 @@ def log_info(log: Log) -> LogInfo:
         source=dict(top.run_info.source),
         stages=[(s.name, s.mode.value) for s in top.run_info.stages],
         simulated={s.name: list(s.simulated) for s in top.run_info.stages if s.simulated},
+        backends={s.name: {n: k.value for n, k in s.backends} for s in top.run_info.stages if s.backends},
         chain=chain,
         channels=[
             ChannelSummary(

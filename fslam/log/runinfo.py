@@ -10,7 +10,15 @@ from typing import Any
 
 from fslam.log.errors import LogError, SchemaVersionError
 
-__all__ = ["END_FINISH_FRAME", "FORMAT_VERSION", "ParentRef", "RunInfo", "StageMode", "StageRun"]
+__all__ = [
+    "END_FINISH_FRAME",
+    "FORMAT_VERSION",
+    "BackendKind",
+    "ParentRef",
+    "RunInfo",
+    "StageMode",
+    "StageRun",
+]
 
 #: Version of the fslam log layout (channels, metadata records). Readers refuse newer ones.
 FORMAT_VERSION = 1
@@ -30,6 +38,15 @@ class StageMode(enum.StrEnum):
     FROM_LOG = "from_log"  # read from the parent log
 
 
+class BackendKind(enum.StrEnum):
+    """What answers a stage's back end (a tagger, an LLM, a segmenter), as the log's run info names it."""
+
+    REAL = "real"  # a model or a service (weights, an HTTP endpoint)
+    FILES = "files"  # precomputed outputs read from files
+    ORACLE = "oracle"  # derived from hand-made ground truth of real data
+    SIMULATED = "simulated"  # the synthetic world's ground truth through a noise model, or a knowledge table
+
+
 @dataclass(frozen=True)
 class StageRun:
     """One stage of the run and how its outputs were obtained.
@@ -37,13 +54,19 @@ class StageRun:
     Attributes:
         name: Stage name.
         mode: How its outputs came into the log.
-        simulated: The stage's back ends that were simulated when it was recorded (``tagger``, ``LLM``
-            ...); empty for stages without simulated back ends and for logs written before fslam kept it.
+        backends: The stage's back ends and their kind when it was recorded, in the stage's order
+            (``(("tagger", SIMULATED), ("LLM", REAL), ...)``); empty for stages without back ends. Logs
+            written before fslam kept the kinds list only their simulated back ends.
     """
 
     name: str
     mode: StageMode
-    simulated: tuple[str, ...] = ()
+    backends: tuple[tuple[str, BackendKind], ...] = ()
+
+    @property
+    def simulated(self) -> tuple[str, ...]:
+        """The back ends that were simulated."""
+        return tuple(n for n, k in self.backends if k is BackendKind.SIMULATED)
 
 
 @dataclass(frozen=True)
@@ -116,6 +139,7 @@ class RunInfo:
                         "name": s.name,
                         "mode": s.mode.value,
                         **({"simulated": list(s.simulated)} if s.simulated else {}),
+                        **({"backends": [[n, k.value] for n, k in s.backends]} if s.backends else {}),
                     }
                     for s in self.stages
                 ]
@@ -158,10 +182,7 @@ class RunInfo:
                 seed=int(data.get("seed", "0")),
                 seeds={k: int(v) for k, v in json.loads(data.get("seeds", "{}")).items()},
                 source=json.loads(data.get("source", "{}")),
-                stages=tuple(
-                    StageRun(s["name"], StageMode(s["mode"]), tuple(s.get("simulated", ())))
-                    for s in json.loads(data.get("stages", "[]"))
-                ),
+                stages=tuple(_stage_run(s) for s in json.loads(data.get("stages", "[]"))),
                 schema_versions={k: int(v) for k, v in json.loads(data.get("schema_versions", "{}")).items()},
                 replay_of=None
                 if parent is None
@@ -172,3 +193,11 @@ class RunInfo:
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise LogError(f"{path}: run metadata record '{RUN_METADATA}' is malformed ({exc})") from None
+
+
+def _stage_run(d: Mapping[str, Any]) -> StageRun:
+    if "backends" in d:
+        backends = tuple((str(n), BackendKind(k)) for n, k in d["backends"])
+    else:  # written before the kinds were kept: only the simulated back ends are known
+        backends = tuple((str(n), BackendKind.SIMULATED) for n in d.get("simulated", ()))
+    return StageRun(d["name"], StageMode(d["mode"]), backends)

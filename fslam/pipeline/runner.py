@@ -321,7 +321,7 @@ def record(
     source = source_spec.factory(cfg.source, SourceEnv(seed=derive_seed(cfg.run.seed, "source")))
     stages = tuple(
         [StageRun("source", StageMode.LIVE)]
-        + [StageRun(s.name, StageMode.LIVE, s.simulated(getattr(cfg, s.name))) for s in pipeline.stages]
+        + [StageRun(s.name, StageMode.LIVE, s.backends(getattr(cfg, s.name))) for s in pipeline.stages]
     )
     info = RunInfo(
         fslam_version=__version__,
@@ -511,11 +511,11 @@ def replay(
     out_path = Path(out)
     digest = file_sha256(parent_file)
     rel = os.path.relpath(parent_file.resolve(), out_path.resolve().parent)
-    recorded = {s.name: s.simulated for s in info.stages}
+    recorded = {s.name: s.backends for s in info.stages}
     stages = tuple(
         [StageRun("source", StageMode.FROM_LOG)]
         + [
-            StageRun(s.name, StageMode.REPLAYED, s.simulated(getattr(cfg, s.name)))
+            StageRun(s.name, StageMode.REPLAYED, s.backends(getattr(cfg, s.name)))
             if s in rerun
             else StageRun(s.name, StageMode.FROM_LOG, recorded.get(s.name, ()))
             for s in pipeline.stages

@@ -18,6 +18,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from fslam.log.runinfo import BackendKind
 from fslam.msgs import Frame
 from fslam.pipeline.cassette import Cassette, CassetteResponse
 from fslam.pipeline.errors import StageError
@@ -124,7 +125,7 @@ class StageEnv:
     live: bool  # the stage runs while recording (live backends allowed) rather than in a replay
 
 
-def _none_simulated(cfg: Any) -> tuple[str, ...]:
+def _no_backends(cfg: Any) -> tuple[tuple[str, BackendKind], ...]:
     return ()
 
 
@@ -140,8 +141,9 @@ class StageSpec:
         feedback: Topics of later stages it consumes at the frame they apply.
         factory: Builds the stage from its config.
         doc: One line on what the stage does.
-        simulated: The back ends a config of the stage simulates (``("tagger", "LLM")``), recorded in
-            the log's run info so that ``fslam info`` can say so.
+        backends: The back ends of a config of the stage and what answers each
+            (``(("tagger", BackendKind.SIMULATED), ("LLM", BackendKind.REAL))``), recorded in the log's
+            run info so that ``fslam info`` can say so.
         reads: The ``inputs`` a config of the stage actually reads (default: all of them). A replay
             re-runs a stage after its start stage only when one of these, a feedback topic or its config
             section comes out changed; otherwise its recorded outputs are its outputs (docs/replay.md).
@@ -154,7 +156,7 @@ class StageSpec:
     inputs: tuple[str, ...] = ()
     feedback: tuple[str, ...] = ()
     doc: str = ""
-    simulated: Callable[[Any], tuple[str, ...]] = _none_simulated
+    backends: Callable[[Any], tuple[tuple[str, BackendKind], ...]] = _no_backends
     reads: Callable[[Any], tuple[str, ...]] | None = None
 
     def read_topics(self, config: Any) -> tuple[str, ...]:

@@ -15,14 +15,15 @@ from __future__ import annotations
 import enum
 import hashlib
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from fslam.config import check_range, config_to_dict, setting
 from fslam.external import ExternalCallError, canonical_json
+from fslam.log.runinfo import BackendKind
 from fslam.msgs import (
     DetectionSet,
     Frame,
@@ -41,7 +42,23 @@ from fslam.perceive.sim_tagger import SimTagger, SimTaggerConfig
 from fslam.pipeline.errors import PipelineError
 from fslam.pipeline.stage import Stage, StageContext, StageEnv, StageSpec
 
-__all__ = ["PERCEIVE", "LlmBackend", "PerceiveConfig", "PerceiveStage", "SegmenterBackend", "TaggerBackend"]
+__all__ = [
+    "LLM_KINDS",
+    "PERCEIVE",
+    "SEGMENTERS",
+    "TAGGERS",
+    "BackendEntry",
+    "BackendEnv",
+    "GroundTruthView",
+    "LlmBackend",
+    "PerceiveConfig",
+    "PerceiveStage",
+    "SegmenterAdapter",
+    "SegmenterBackend",
+    "TaggerAdapter",
+    "TaggerBackend",
+    "prompt_request",
+]
 
 DETECTIONS_MEDIA = "application/x-protobuf; schema=fslam.DetectionSet"
 SIM_LLM_URL = "http://simulated-llm.invalid"  # never contacted: the simulated responder is in-process
@@ -116,14 +133,238 @@ def _not_implemented(key: str, value: str) -> PipelineError:
     )
 
 
-def _simulated_backends(cfg: PerceiveConfig) -> tuple[str, ...]:
-    """The back ends of ``cfg`` that are simulated, for the log's run info."""
-    picks = (
-        ("tagger", cfg.tagger is TaggerBackend.SIMULATED),
-        ("LLM", cfg.llm_backend is LlmBackend.SIMULATED),
-        ("segmenter", cfg.segmenter is SegmenterBackend.SIMULATED),
+# ---------------------------------------------------------------------------------------------------
+# Back ends. A tagger or segmenter back end is an adapter with two methods: ``request`` gives the
+# cassette request of this frame (a content hash of everything the answer depends on), and the answer
+# (``tag`` / ``segment``) is computed only when the cassette has no recorded one. Each back-end enum
+# member has one row in ``TAGGERS`` / ``SEGMENTERS``: its kind (run info), whether it reads the source's
+# ground truth (``/gt/*``), and the factory that builds its adapter.
+
+
+class TaggerAdapter(Protocol):
+    """A tagger back end as the perceive stage calls it."""
+
+    def request(self, ctx: StageContext, frame: Frame) -> dict[str, Any]:
+        """The cassette request of this frame's tags (JSON-serialisable, no secrets)."""
+        ...
+
+    def tag(self, ctx: StageContext, frame: Frame) -> tuple[tuple[str, ...], tuple[float, ...]]:
+        """Tags and scores of the frame (called only on a cassette miss)."""
+        ...
+
+
+class SegmenterAdapter(Protocol):
+    """A text-prompted segmenter back end as the perceive stage calls it.
+
+    ``segment`` runs the shared two-stage runtime (:func:`fslam.perceive.two_stage.run_two_stage`,
+    ``perceive.rules``) over the back end's answers, so its output already holds the 2D relation rules'
+    result, as the reference's SAM3 runtime does.
+    """
+
+    def request(self, ctx: StageContext, frame: Frame, prompts: PromptSet) -> dict[str, Any]:
+        """The cassette request of this frame's detections (JSON-serialisable, no secrets)."""
+        ...
+
+    def segment(self, ctx: StageContext, frame: Frame, prompts: PromptSet) -> DetectionSet:
+        """Detections of the prompts in the frame (called only on a cassette miss).
+
+        Raises:
+            ExternalCallError: A failure to record in the cassette (a crashed model server).
+        """
+        ...
+
+
+@dataclass
+class BackendEnv:
+    """What a back-end factory receives: the stage's config and seed, and shared per-run helpers."""
+
+    cfg: PerceiveConfig
+    seed: int
+    live: bool
+    gt: GroundTruthView
+
+
+@dataclass(frozen=True)
+class BackendEntry:
+    """One back end of the perceive stage.
+
+    Attributes:
+        kind: What answers it (recorded in the log's run info, shown by ``fslam info``).
+        build: Builds its adapter; raises :class:`PipelineError` when it cannot (no adapter, no weights).
+        reads_gt: It reads the source's ground truth (``/gt/masks``, ``/gt/scene``).
+    """
+
+    kind: BackendKind
+    build: Callable[[BackendEnv], Any]
+    reads_gt: bool = False
+
+
+def _frame_rng(seed: int, ctx: StageContext, service: int) -> np.random.Generator:
+    # One generator per call, seeded by (stage seed, frame, service): a simulated response is a
+    # function of its request, as a recorded model's would be.
+    return np.random.default_rng([seed, ctx.frame, service])
+
+
+class GroundTruthView:
+    """The source's ground truth, for the simulated back ends (read as a real model reads pixels).
+
+    The scene (``/gt/scene``) is parsed once, from the first frame that has it.
+    """
+
+    def __init__(self) -> None:
+        self.nodes: Any = None
+        self.scene_type = "unknown"
+
+    def observe(self, ctx: StageContext) -> None:
+        """Take the scene from this frame's inputs if it is there and not yet known."""
+        scene_msg: GroundTruthScene | None = ctx.inputs.get("/gt/scene")
+        if scene_msg is not None and self.nodes is None:
+            from fslam.sources.synthetic import Scene
+
+            scene = Scene.from_dict(json.loads(scene_msg.scene_json))
+            self.nodes = scene.nodes
+            self.scene_type = str(scene.scene_type.value)
+
+    def masks(self, ctx: StageContext, who: str, key: str) -> GroundTruthMasks:
+        """This frame's ground-truth masks, or a :class:`PipelineError` naming ``who`` needs them."""
+        masks: GroundTruthMasks | None = ctx.inputs.get("/gt/masks")
+        if masks is None or self.nodes is None:
+            raise PipelineError(
+                f"perceive, frame {ctx.frame}: the {who} needs the source's ground truth (/gt/masks and "
+                f"/gt/scene, e.g. the synthetic source), which this source does not have; set {key} to a "
+                "back end that does not (files, or a real one)"
+            )
+        return masks
+
+
+class _SimTagger:
+    def __init__(self, env: BackendEnv) -> None:
+        self.seed = env.seed
+        self.gt = env.gt
+        self.tagger = SimTagger(env.cfg.sim_tagger)
+        self.cfg = config_to_dict(env.cfg.sim_tagger)
+
+    def request(self, ctx: StageContext, frame: Frame) -> dict[str, Any]:
+        masks = self.gt.masks(ctx, "simulated tagger", "perceive.tagger")
+        return {
+            "backend": "simulated-tagger",
+            "image_sha256": _sha(frame.rgb),
+            "gt_sha256": _sha(masks.instance),
+            "scene_type": self.gt.scene_type,
+            "seed": [self.seed, ctx.frame],
+            "config": self.cfg,
+        }
+
+    def tag(self, ctx: StageContext, frame: Frame) -> tuple[tuple[str, ...], tuple[float, ...]]:
+        masks = self.gt.masks(ctx, "simulated tagger", "perceive.tagger")
+        return self.tagger.tag(
+            masks.instance, self.gt.nodes, _frame_rng(self.seed, ctx, 1), self.gt.scene_type
+        )
+
+
+class _SimSegmenter:
+    def __init__(self, env: BackendEnv) -> None:
+        self.seed = env.seed
+        self.gt = env.gt
+        self.segmenter = SimSegmenter(env.cfg.sim_segmenter, rules=env.cfg.rules)
+        # The simulated segmenter's response holds the rules' output, so the rules belong in its request.
+        # They sit under "rules" of the segmenter config, where they were before they moved to
+        # perceive.rules, so that the cassette keys of older logs still match.
+        self.cfg = {**config_to_dict(env.cfg.sim_segmenter), "rules": config_to_dict(env.cfg.rules)}
+
+    def _pose(self, ctx: StageContext, frame: Frame) -> np.ndarray:
+        if frame.T_world_cam_gt is None:
+            raise PipelineError(
+                f"perceive, frame {ctx.frame}: the simulated segmenter needs the ground-truth pose"
+            )
+        return np.asarray(frame.T_world_cam_gt, dtype=np.float64)
+
+    def request(self, ctx: StageContext, frame: Frame, prompts: PromptSet) -> dict[str, Any]:
+        masks = self.gt.masks(ctx, "simulated segmenter", "perceive.segmenter")
+        return {
+            "backend": "simulated-segmenter",
+            "image_sha256": _sha(frame.rgb),
+            "gt_sha256": _sha(masks.instance),
+            "pose_sha256": _sha(self._pose(ctx, frame)),
+            **prompt_request(prompts),
+            "seed": [self.seed, ctx.frame],
+            "config": self.cfg,
+        }
+
+    def segment(self, ctx: StageContext, frame: Frame, prompts: PromptSet) -> DetectionSet:
+        masks = self.gt.masks(ctx, "simulated segmenter", "perceive.segmenter")
+        try:
+            sim = self.segmenter.segment(
+                masks.instance,
+                self.gt.nodes,
+                frame.camera,
+                self._pose(ctx, frame),
+                prompts,
+                _frame_rng(self.seed, ctx, 2),
+                frame=ctx.frame,
+                stamp_ns=ctx.stamp_ns,
+            )
+        except Exception as exc:  # recorded as the call's failure, like a crashed model server
+            raise ExternalCallError(f"simulated segmenter: {exc}") from exc
+        return sim.detections
+
+
+def prompt_request(prompts: PromptSet) -> dict[str, Any]:
+    """The prompt part of a segmenter's cassette request (every field the two-stage runtime reads)."""
+    return {
+        "prompts": [[label, role.value] for label, role in prompts.prompts],
+        "u_parents": {k: sorted(v) for k, v in sorted(prompts.u_to_allowed_parents.items())},
+        "c_parents": {k: sorted(v) for k, v in sorted(prompts.c_to_allowed_parents.items())},
+        "remote": [list(r) for r in prompts.remote],
+        "relation_texts": sorted([*k, v] for k, v in prompts.relation_texts.items()),
+        "unit_triggers": {k: sorted(v) for k, v in sorted(prompts.unit_triggers.items())},
+        "hint_only": sorted(prompts.hint_only),
+        "suppressed": sorted(prompts.suppressed),
+        "scene_type": prompts.scene_type,
+    }
+
+
+def _ram_plus(env: BackendEnv) -> TaggerAdapter:
+    raise _not_implemented("perceive.tagger", TaggerBackend.RAM_PLUS.value)
+
+
+def _sam3(env: BackendEnv) -> SegmenterAdapter:
+    raise _not_implemented("perceive.segmenter", SegmenterBackend.SAM3.value)
+
+
+#: The tagger back ends (one row per :class:`TaggerBackend` member).
+TAGGERS: dict[TaggerBackend, BackendEntry] = {
+    TaggerBackend.SIMULATED: BackendEntry(BackendKind.SIMULATED, _SimTagger, reads_gt=True),
+    TaggerBackend.RAM_PLUS: BackendEntry(BackendKind.REAL, _ram_plus),
+}
+
+#: The segmenter back ends (one row per :class:`SegmenterBackend` member).
+SEGMENTERS: dict[SegmenterBackend, BackendEntry] = {
+    SegmenterBackend.SIMULATED: BackendEntry(BackendKind.SIMULATED, _SimSegmenter, reads_gt=True),
+    SegmenterBackend.SAM3: BackendEntry(BackendKind.REAL, _sam3),
+}
+
+#: The kind of each LLM back end (the simulated one answers from the knowledge table).
+LLM_KINDS: dict[LlmBackend, BackendKind] = {
+    LlmBackend.SIMULATED: BackendKind.SIMULATED,
+    LlmBackend.HTTP: BackendKind.REAL,
+}
+
+
+def _backends(cfg: PerceiveConfig) -> tuple[tuple[str, BackendKind], ...]:
+    """The back ends of ``cfg`` and their kinds, for the log's run info."""
+    return (
+        ("tagger", TAGGERS[cfg.tagger].kind),
+        ("LLM", LLM_KINDS[cfg.llm_backend]),
+        ("segmenter", SEGMENTERS[cfg.segmenter].kind),
     )
-    return tuple(name for name, simulated in picks if simulated)
+
+
+def _reads(cfg: PerceiveConfig) -> tuple[str, ...]:
+    """The inputs ``cfg`` reads: ground truth only for back ends that need it, tracking only to gate."""
+    gt = TAGGERS[cfg.tagger].reads_gt or SEGMENTERS[cfg.segmenter].reads_gt
+    gated = cfg.keyframes_only or cfg.keyframes_only_after_lock
+    return ("/sensor", *(("/gt/masks", "/gt/scene") if gt else ()), *(("/track/result",) if gated else ()))
 
 
 class PerceiveStage(Stage):
@@ -132,10 +373,10 @@ class PerceiveStage(Stage):
     def __init__(self, cfg: PerceiveConfig, env: StageEnv) -> None:
         self.cfg = cfg
         self.seed = env.seed
-        if cfg.tagger is TaggerBackend.RAM_PLUS:
-            raise _not_implemented("perceive.tagger", cfg.tagger.value)
-        if cfg.segmenter is SegmenterBackend.SAM3:
-            raise _not_implemented("perceive.segmenter", cfg.segmenter.value)
+        benv = BackendEnv(cfg=cfg, seed=env.seed, live=env.live, gt=GroundTruthView())
+        self._gt = benv.gt
+        self.tagger: TaggerAdapter = TAGGERS[cfg.tagger].build(benv)
+        self.segmenter: SegmenterAdapter = SEGMENTERS[cfg.segmenter].build(benv)
         if cfg.llm_backend is LlmBackend.SIMULATED:
             # the suffix keeps cassette entries of different simulated error settings apart (empty at 0)
             model = cfg.sim_llm_model + cfg.sim_llm.model_suffix()
@@ -145,31 +386,8 @@ class PerceiveStage(Stage):
             llm_cfg = cfg.llm
             self.client = LlmClient(llm_cfg)
         self.reasoner = LlmReasoner(llm_cfg)
-        self.tagger = SimTagger(cfg.sim_tagger)
-        self.segmenter = SimSegmenter(cfg.sim_segmenter, rules=cfg.rules)
-        self._tagger_cfg = config_to_dict(cfg.sim_tagger)
-        # The simulated segmenter's response holds the rules' output, so the rules belong in its request.
-        # They sit under "rules" of the segmenter config, where they were before they moved to
-        # perceive.rules, so that the cassette keys of older logs still match.
-        self._segmenter_cfg = {**config_to_dict(cfg.sim_segmenter), "rules": config_to_dict(cfg.rules)}
-        self._nodes: Any = None
-        self._scene_type = "unknown"
         self._codec = codec_for(DetectionSet)
         self._locked = False
-
-    def _frame_rng(self, ctx: StageContext, service: int) -> np.random.Generator:
-        # One generator per call, seeded by (stage seed, frame, service): a simulated response is a
-        # function of its request, as a recorded model's would be.
-        return np.random.default_rng([self.seed, ctx.frame, service])
-
-    def _scene(self, ctx: StageContext) -> None:
-        scene_msg: GroundTruthScene | None = ctx.inputs.get("/gt/scene")
-        if scene_msg is not None and self._nodes is None:
-            from fslam.sources.synthetic import Scene
-
-            scene = Scene.from_dict(json.loads(scene_msg.scene_json))
-            self._nodes = scene.nodes
-            self._scene_type = str(scene.scene_type.value)
 
     def step(self, ctx: StageContext) -> Mapping[str, Any]:
         if self.cfg.keyframes_only or (self.cfg.keyframes_only_after_lock and self._locked):
@@ -177,16 +395,8 @@ class PerceiveStage(Stage):
             if track is None or not track.is_keyframe:
                 return {}
         frame: Frame = ctx.inputs["/sensor"]
-        self._scene(ctx)
-        masks: GroundTruthMasks | None = ctx.inputs.get("/gt/masks")
-        if masks is None or self._nodes is None:
-            raise PipelineError(
-                f"perceive, frame {ctx.frame}: the simulated back ends need the source's ground truth "
-                "(/gt/masks and /gt/scene, e.g. the synthetic source)"
-            )
-        image_sha = _sha(frame.rgb)
-        gt_sha = _sha(masks.instance)
-        tags, scores = self._tags(ctx, image_sha, gt_sha, masks)
+        self._gt.observe(ctx)
+        tags, scores = self._tags(ctx, frame)
         step = self.reasoner.step(
             tags, context_caller(ctx, self.client), frame=ctx.frame, stamp_ns=ctx.stamp_ns
         )
@@ -208,82 +418,25 @@ class PerceiveStage(Stage):
             suppressed=self.cfg.suppressed,
             scene_type=fr.scene_type,
         )
-        out["/perceive/detections"] = self._segment(ctx, frame, masks, prompts, image_sha, gt_sha)
+        out["/perceive/detections"] = self._segment(ctx, frame, prompts)
         return out
 
-    def _tags(
-        self, ctx: StageContext, image_sha: str, gt_sha: str, masks: GroundTruthMasks
-    ) -> tuple[tuple[str, ...], tuple[float, ...]]:
-        request = {
-            "backend": "simulated-tagger",
-            "image_sha256": image_sha,
-            "gt_sha256": gt_sha,
-            "scene_type": self._scene_type,
-            "seed": [self.seed, ctx.frame],
-            "config": self._tagger_cfg,
-        }
-
+    def _tags(self, ctx: StageContext, frame: Frame) -> tuple[tuple[str, ...], tuple[float, ...]]:
         def live() -> tuple[bytes, str]:
-            tags, scores = self.tagger.tag(
-                masks.instance, self._nodes, self._frame_rng(ctx, 1), self._scene_type
-            )
+            tags, scores = self.tagger.tag(ctx, frame)
             return canonical_json({"tags": list(tags), "scores": list(scores)}).encode(), "application/json"
 
-        resp = ctx.call("tagger", request, live)
+        resp = ctx.call("tagger", self.tagger.request(ctx, frame), live)
         if not resp.ok:
             raise PipelineError(f"perceive, frame {ctx.frame}: the tagger failed: {resp.error}")
         data = json.loads(resp.text())
         return tuple(data["tags"]), tuple(float(s) for s in data["scores"])
 
-    def _segment(
-        self,
-        ctx: StageContext,
-        frame: Frame,
-        masks: GroundTruthMasks,
-        prompts: PromptSet,
-        image_sha: str,
-        gt_sha: str,
-    ) -> DetectionSet:
-        if frame.T_world_cam_gt is None:
-            raise PipelineError(
-                f"perceive, frame {ctx.frame}: the simulated segmenter needs the ground-truth pose"
-            )
-        pose = np.asarray(frame.T_world_cam_gt, dtype=np.float64)
-        request = {
-            "backend": "simulated-segmenter",
-            "image_sha256": image_sha,
-            "gt_sha256": gt_sha,
-            "pose_sha256": _sha(pose),
-            "prompts": [[label, role.value] for label, role in prompts.prompts],
-            "u_parents": {k: sorted(v) for k, v in sorted(prompts.u_to_allowed_parents.items())},
-            "c_parents": {k: sorted(v) for k, v in sorted(prompts.c_to_allowed_parents.items())},
-            "remote": [list(r) for r in prompts.remote],
-            "relation_texts": sorted([*k, v] for k, v in prompts.relation_texts.items()),
-            "unit_triggers": {k: sorted(v) for k, v in sorted(prompts.unit_triggers.items())},
-            "hint_only": sorted(prompts.hint_only),
-            "suppressed": sorted(prompts.suppressed),
-            "scene_type": prompts.scene_type,
-            "seed": [self.seed, ctx.frame],
-            "config": self._segmenter_cfg,
-        }
-
+    def _segment(self, ctx: StageContext, frame: Frame, prompts: PromptSet) -> DetectionSet:
         def live() -> tuple[bytes, str]:
-            try:
-                sim = self.segmenter.segment(
-                    masks.instance,
-                    self._nodes,
-                    frame.camera,
-                    pose,
-                    prompts,
-                    self._frame_rng(ctx, 2),
-                    frame=ctx.frame,
-                    stamp_ns=ctx.stamp_ns,
-                )
-            except Exception as exc:  # recorded as the call's failure, like a crashed model server
-                raise ExternalCallError(f"simulated segmenter: {exc}") from exc
-            return self._codec.encode(sim.detections), DETECTIONS_MEDIA
+            return self._codec.encode(self.segmenter.segment(ctx, frame, prompts)), DETECTIONS_MEDIA
 
-        resp = ctx.call("segmenter", request, live)
+        resp = ctx.call("segmenter", self.segmenter.request(ctx, frame, prompts), live)
         if not resp.ok:
             raise PipelineError(f"perceive, frame {ctx.frame}: the segmenter failed: {resp.error}")
         return self._codec.decode(resp.response)
@@ -300,6 +453,7 @@ PERCEIVE = StageSpec(
     },
     factory=PerceiveStage,
     inputs=("/sensor", "/gt/masks", "/gt/scene", "/track/result"),
+    reads=_reads,
     doc="Open-vocabulary tags → LLM O-C-U reasoning (scene lock, atlas, incremental) → text-prompted segmentation.",
-    simulated=_simulated_backends,
+    backends=_backends,
 )
