@@ -41,11 +41,12 @@ class Tags(Value):
 
 
 class LlmCallKind(enum.StrEnum):
-    """The three LLM prompts of the reference (pipeline.md §8)."""
+    """The three LLM prompts of the reference (pipeline.md §8), and fslam's vision-tagger prompt."""
 
     SCENE_CLASSIFY = "scene_classify"
     ATLAS = "atlas"
     INCREMENTAL = "incremental"
+    IMAGE_TAGS = "image_tags"  # perceive.tagger = "vision_llm" (fslam/perceive/vision_tagger.py)
 
 
 @message(version=1)

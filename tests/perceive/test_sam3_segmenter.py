@@ -1,0 +1,234 @@
+"""The SAM3 back end on a tiny randomly initialised transformers SAM3 saved to a temporary folder.
+
+The model is real (``transformers.Sam3Model``, 64×48 frames, a 56-pixel input); its weights are random,
+so the tests check the plumbing: the processor formulas, the two-stage prompt flow, masks into the
+DetectionSet, the cassette round trip without the weights, and the missing-weights error.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fslam.errors import ConfigError
+from fslam.external import canonical_json
+from fslam.msgs import DetectionSet, Role, codec_for
+from fslam.perceive.relations2d import PromptSet, Rules2DConfig
+from fslam.perceive.sam3_segmenter import (
+    Sam3Model,
+    Sam3SegmenterConfig,
+    decode_answer,
+    encode_answer,
+    segment_frame,
+)
+from fslam.pipeline import Cassette, CassetteMode, StageContext
+
+torch = pytest.importorskip("torch", reason="the SAM3 back end needs torch")
+transformers = pytest.importorskip("transformers", reason="the SAM3 back end needs transformers")
+
+WORDS = ("[PAD]", "[UNK]", "[EOS]", "cabinet", "drawer", "handle", "door", "knob", "sink")
+
+
+def _tiny_sam3(folder: Path) -> Path:
+    from tokenizers import Tokenizer, models, pre_tokenizers
+
+    tok = Tokenizer(models.WordLevel({w: i for i, w in enumerate(WORDS)}, unk_token="[UNK]"))
+    tok.pre_tokenizer = pre_tokenizers.Whitespace()
+    fast = transformers.PreTrainedTokenizerFast(
+        tokenizer_object=tok, pad_token="[PAD]", unk_token="[UNK]", eos_token="[EOS]"
+    )
+    small = {"hidden_size": 32, "num_attention_heads": 2, "intermediate_size": 64}
+    cfg = transformers.Sam3Config(
+        vision_config={
+            "backbone_config": {
+                "model_type": "sam3_vit_model",
+                **small,
+                "num_hidden_layers": 2,
+                "image_size": 56,
+                "patch_size": 14,
+                "window_size": 2,
+                "global_attn_indexes": [1],
+                "pretrain_image_size": 56,
+            },
+            "fpn_hidden_size": 32,
+            "backbone_feature_sizes": [[16, 16], [8, 8], [4, 4]],
+        },
+        text_config={
+            **small,
+            "vocab_size": len(WORDS),
+            "projection_dim": 32,
+            "num_hidden_layers": 1,
+            "max_position_embeddings": 32,
+            "bos_token_id": 2,
+            "eos_token_id": 2,
+            "pad_token_id": 0,
+        },
+        geometry_encoder_config={**small, "num_layers": 1},
+        detr_encoder_config={**small, "num_layers": 1},
+        detr_decoder_config={**small, "num_layers": 1, "num_queries": 8},
+        mask_decoder_config={"hidden_size": 32, "num_attention_heads": 2},
+    )
+    torch.manual_seed(0)
+    transformers.Sam3Model(cfg).save_pretrained(folder)
+    fast.save_pretrained(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny SAM3 checkpoint folder (config, safetensors, tokenizer)."""
+    return _tiny_sam3(tmp_path_factory.mktemp("sam3"))
+
+
+def _image(seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+
+
+def _ctx(cassette: Cassette, frame: int = 0) -> StageContext:
+    return StageContext(
+        frame=frame,
+        stamp_ns=0,
+        inputs={},
+        feedback={},
+        rng=np.random.default_rng(0),
+        stage="perceive",
+        _cassette=cassette,
+    )
+
+
+#: Thresholds that keep every query of a random model, so that the prompt flow can be seen.
+OPEN = Rules2DConfig(confidence_thr=0.0, score_thr_o=0.0, score_thr_c=0.0, score_thr_u=0.0)
+#: Thresholds that no detection passes.
+SHUT = Rules2DConfig(score_thr_o=1.0, score_thr_c=1.0, score_thr_u=1.0)
+
+PROMPTS = PromptSet(
+    prompts=(("cabinet", Role.O), ("drawer", Role.C), ("handle", Role.U)),
+    u_to_allowed_parents={"handle": frozenset({"drawer", "cabinet"})},
+    c_to_allowed_parents={"drawer": frozenset({"cabinet"})},
+    scene_type="kitchen",
+)
+
+
+def test_answer_follows_the_processor_formulas(weights: Path) -> None:
+    """score = sigmoid(logit)·sigmoid(presence) over the confidence, boxes in pixels, masks at image size."""
+    cfg = Sam3SegmenterConfig(model_path=str(weights), confidence=0.0)
+    model = Sam3Model(cfg)
+    rgb = _image()
+    ans = model.answer(rgb, "drawer")
+    hf = transformers.Sam3Model.from_pretrained(str(weights), local_files_only=True).eval()
+    tok = transformers.AutoTokenizer.from_pretrained(str(weights), local_files_only=True)
+    text = tok(["drawer"], padding="max_length", max_length=32, return_tensors="pt")
+    pixels = torch.nn.functional.interpolate(
+        torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255.0,
+        size=(56, 56),
+        mode="bilinear",
+        antialias=True,
+    )
+    with torch.no_grad():
+        out = hf(pixel_values=(pixels - 0.5) / 0.5, **text)
+    expected = (out.pred_logits[0].sigmoid() * out.presence_logits[0].sigmoid()).numpy()
+    assert ans.scores.shape == (8,) and ans.masks.shape == (8, 48, 64) and ans.masks.dtype == bool
+    np.testing.assert_allclose(ans.scores, expected, rtol=1e-5)
+    np.testing.assert_allclose(ans.boxes_xyxy, out.pred_boxes[0].numpy() * [64, 48, 64, 48], rtol=1e-5)
+    # the confidence threshold keeps exactly the queries above it
+    thr = float(np.median(expected))
+    kept = Sam3Model(Sam3SegmenterConfig(model_path=str(weights), confidence=thr)).answer(rgb, "drawer")
+    np.testing.assert_allclose(kept.scores, expected[expected > thr], rtol=1e-5)
+    assert decode_answer(encode_answer(kept)).masks.tolist() == kept.masks.tolist()
+
+
+def test_two_stage_prompt_flow_and_masks_into_the_detection_set(weights: Path) -> None:
+    """Stage 2 asks the unit only when a trigger survived stage 1; kept masks are the model's masks."""
+    rgb = _image()
+    model = Sam3Model(Sam3SegmenterConfig(model_path=str(weights), confidence=0.0))
+    cassette = Cassette(CassetteMode.RECORD)
+    res = segment_frame(_ctx(cassette), model, rgb, PROMPTS, OPEN, frame=3, stamp_ns=7)
+    asked = [e.request_json for e in cassette.take("perceive")]
+    prompts_asked = [p for p in ("cabinet", "drawer", "handle") if any(f'"prompt":"{p}"' in r for r in asked)]
+    assert prompts_asked == ["cabinet", "drawer", "handle"]
+    assert res.prompts_run == ("cabinet", "drawer", "handle")
+    ds = res.detections
+    assert (ds.frame, ds.stamp_ns, ds.image_width, ds.image_height) == (3, 7, 64, 48)
+    assert len(ds.detections) > 0
+    answers = {lab: model.answer(rgb, lab) for lab in ("cabinet", "drawer", "handle")}
+    for d in ds.detections:
+        ans = answers[d.label]
+        i = int(np.argmin(np.abs(ans.scores - d.score)))
+        assert ans.scores[i] == pytest.approx(d.score)
+        assert d.mask.to_bool().tolist() == ans.masks[i].tolist()
+        assert d.prompt_stage == (2 if d.label == "handle" else 1)
+        assert d.role is {"cabinet": Role.O, "drawer": Role.C, "handle": Role.U}[d.label]
+
+    shut = Cassette(CassetteMode.RECORD)
+    res2 = segment_frame(_ctx(shut), model, rgb, PROMPTS, SHUT)
+    assert res2.prompts_run == ("cabinet", "drawer") and res2.detections.detections == ()
+    assert not any('"prompt":"handle"' in e.request_json for e in shut.take("perceive"))
+
+
+def test_record_then_replay_without_weights_is_identical(weights: Path, tmp_path: Path) -> None:
+    """A replay from the cassette gives the same DetectionSet bytes with the weights folder removed."""
+    folder = shutil.copytree(weights, tmp_path / "w")
+    cfg = Sam3SegmenterConfig(model_path=str(folder), confidence=0.0)
+    codec = codec_for(DetectionSet)
+    rgb = _image(1)
+    rec = Cassette(CassetteMode.RECORD)
+    live = segment_frame(_ctx(rec), Sam3Model(cfg), rgb, PROMPTS, OPEN).detections
+    entries = rec.take("perceive")
+    requests = [e.request_json for e in entries]
+    assert all(str(folder) not in r or '"request":"identity"' in r for r in requests)
+    shutil.rmtree(folder)
+    rep = Cassette(CassetteMode.REPLAY, entries)
+    again = segment_frame(_ctx(rep), Sam3Model(cfg), rgb, PROMPTS, OPEN).detections
+    assert codec.encode(again) == codec.encode(live)
+    # other rules reuse the recorded answers: no model, fewer detections, no miss
+    rep2 = Cassette(CassetteMode.REPLAY, entries)
+    assert segment_frame(_ctx(rep2), Sam3Model(cfg), rgb, PROMPTS, SHUT).detections.detections == ()
+
+
+def test_model_identity_is_in_every_request_and_follows_the_weights(weights: Path, tmp_path: Path) -> None:
+    """Changing a weights file changes every request key (answers of other weights never mix)."""
+    other = shutil.copytree(weights, tmp_path / "other")
+    (other / "extra.bin").write_bytes(b"x")
+    keys = []
+    for folder in (weights, other):
+        c = Cassette(CassetteMode.RECORD)
+        segment_frame(
+            _ctx(c), Sam3Model(Sam3SegmenterConfig(model_path=str(folder))), _image(), PROMPTS, SHUT
+        )
+        keys.append({e.key for e in c.take("perceive") if '"prompt":' in e.request_json})
+    assert keys[0] and not keys[0] & keys[1]
+
+
+@pytest.mark.parametrize("path", ["", "/nonexistent/sam3-weights"])
+def test_without_weights_the_error_names_the_key(path: str) -> None:
+    """Recording without weights: one line naming perceive.sam3.model_path."""
+    model = Sam3Model(Sam3SegmenterConfig(model_path=path))
+    with pytest.raises(ConfigError, match=r"perceive\.sam3\.model_path") as err:
+        segment_frame(_ctx(Cassette(CassetteMode.RECORD)), model, _image(), PROMPTS, OPEN)
+    assert "\n" not in str(err.value)
+
+
+def test_a_replay_miss_names_the_prompt_service(weights: Path) -> None:
+    """Replaying a frame never recorded is a cassette miss, not a model call."""
+    from fslam.pipeline import CassetteMissError
+
+    rec = Cassette(CassetteMode.RECORD)
+    model = Sam3Model(Sam3SegmenterConfig(model_path=str(weights)))
+    segment_frame(_ctx(rec), model, _image(0), PROMPTS, SHUT)
+    rep = Cassette(CassetteMode.REPLAY, rec.take("perceive"))
+    with pytest.raises(CassetteMissError, match="segmenter"):
+        segment_frame(_ctx(rep), model, _image(5), PROMPTS, SHUT)
+
+
+def test_config_checks_name_their_keys() -> None:
+    """Bad device, precision or thresholds are one-line errors naming the key."""
+    with pytest.raises(ConfigError, match=r"perceive\.sam3\.device"):
+        Sam3SegmenterConfig(device="tpu")
+    with pytest.raises(ConfigError, match=r"perceive\.sam3\.dtype"):
+        Sam3SegmenterConfig(dtype="int8")
+    with pytest.raises(ConfigError, match=r"perceive\.sam3\.confidence"):
+        Sam3SegmenterConfig(confidence=1.5)
+    assert canonical_json(Sam3SegmenterConfig().settings())
