@@ -1,0 +1,151 @@
+"""The vision-chat tagger through the real client against a real HTTP server on 127.0.0.1."""
+
+from __future__ import annotations
+
+import base64
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from fslam.errors import ConfigError
+from fslam.perceive import Fault, LlmClient, LlmConfig, SimulatedLlmServer
+from fslam.perceive.errors import PerceiveError
+from fslam.perceive.vision_tagger import (
+    VisionTaggerConfig,
+    parse_tags_reply,
+    vision_client,
+    vision_tag_frame,
+)
+from fslam.pipeline import Cassette, CassetteMode, StageContext
+from tests.perceive.helpers import KEY, Sleeps
+
+VOCAB = ("drawer", "handle", "refrigerator", "kitchen")
+
+
+def _completion(content: str) -> bytes:
+    return json.dumps(
+        {
+            "model": "llava-test",
+            "choices": [
+                {"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": "stop"}
+            ],
+            "usage": {"prompt_tokens": 10, "completion_tokens": 5},
+        }
+    ).encode()
+
+
+def _image() -> np.ndarray:
+    return np.random.default_rng(3).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+
+
+def _ctx(cassette: Cassette) -> StageContext:
+    return StageContext(
+        frame=4,
+        stamp_ns=0,
+        inputs={},
+        feedback={},
+        rng=np.random.default_rng(0),
+        stage="perceive",
+        _cassette=cassette,
+    )
+
+
+def _client(server: SimulatedLlmServer, cfg: VisionTaggerConfig) -> LlmClient:
+    llm = LlmConfig(base_url=server.url, timeout_s=5.0, model="deepseek-chat")
+    return vision_client(cfg, llm, sleep=Sleeps(), environ={"DEEPSEEK_API_KEY": KEY})
+
+
+def test_image_in_the_request_vocabulary_in_the_prompt_tags_from_the_reply(
+    server: SimulatedLlmServer,
+) -> None:
+    """The PNG data URL decodes to the frame; the reply's vocabulary labels become the tags."""
+    reply = {
+        "tags": [
+            {"label": "Handle", "score": 0.7},
+            {"label": "drawer", "score": 0.9},
+            {"label": "spaceship", "score": 0.99},
+            {"label": "kitchen", "score": 0.2},
+        ]
+    }
+    server.push_faults(Fault(body=_completion("```json\n" + json.dumps(reply) + "\n```")))
+    cfg = VisionTaggerConfig(model="llava-test", labels=VOCAB, min_score=0.3)
+    rgb = _image()
+    cassette = Cassette(CassetteMode.RECORD)
+    tags = vision_tag_frame(_ctx(cassette), _client(server, cfg), cfg, rgb, frame=4)
+    assert (tags.tags, tags.scores, tags.rejected) == (("drawer", "handle"), (0.9, 0.7), ("spaceship",))
+
+    (got,) = server.requests
+    assert got.body["model"] == "llava-test" and got.headers["authorization"] == f"Bearer {KEY}"
+    text, image = got.body["messages"][1]["content"]
+    assert json.dumps(list(VOCAB)) in text["text"]
+    url = image["image_url"]["url"]
+    assert url.startswith("data:image/png;base64,")
+    png = np.frombuffer(base64.b64decode(url.split(",", 1)[1]), dtype=np.uint8)
+    assert cv2.imdecode(png, cv2.IMREAD_COLOR)[:, :, ::-1].tolist() == rgb.tolist()
+
+    (entry,) = cassette.take("perceive")
+    assert (
+        entry.service == "tagger" and "base64" not in entry.request_json and "sha256:" in entry.request_json
+    )
+    assert KEY not in entry.request_json
+
+
+def test_replay_needs_no_server(server: SimulatedLlmServer) -> None:
+    """Record once, then replay the same frame from the cassette with no endpoint configured."""
+    server.push_faults(Fault(body=_completion(json.dumps({"tags": [{"label": "refrigerator", "score": 1}]}))))
+    cfg = VisionTaggerConfig(labels=VOCAB)
+    rec = Cassette(CassetteMode.RECORD)
+    live = vision_tag_frame(_ctx(rec), _client(server, cfg), cfg, _image())
+    offline = vision_client(cfg, LlmConfig())  # no base_url: a live call would be a ConfigError
+    again = vision_tag_frame(
+        _ctx(Cassette(CassetteMode.REPLAY, rec.take("perceive"))), offline, cfg, _image()
+    )
+    assert again == live and live.tags == ("refrigerator",)
+    with pytest.raises(ConfigError, match=r"perceive\.llm\.base_url"):
+        vision_tag_frame(_ctx(Cassette(CassetteMode.RECORD)), offline, cfg, _image())
+
+
+def test_a_reply_of_the_wrong_shape_is_a_recorded_failure(server: SimulatedLlmServer) -> None:
+    """A JSON object that is not the tags object fails the call; the replay fails the same way."""
+    server.push_faults(Fault(body=_completion(json.dumps({"tags": [{"label": "drawer"}]}))))
+    cfg = VisionTaggerConfig(labels=VOCAB)
+    rec = Cassette(CassetteMode.RECORD)
+    with pytest.raises(PerceiveError, match=r"frame 4: the vision tagger failed: .*tags\[0\]") as live:
+        vision_tag_frame(_ctx(rec), _client(server, cfg), cfg, _image(), frame=4)
+    rep = Cassette(CassetteMode.REPLAY, rec.take("perceive"))
+    with pytest.raises(PerceiveError) as replayed:
+        vision_tag_frame(_ctx(rep), vision_client(cfg, LlmConfig()), cfg, _image(), frame=4)
+    assert str(replayed.value) == str(live.value)
+
+
+@pytest.mark.parametrize(
+    ("reply", "why"),
+    [
+        ({"labels": []}, "exactly \\['tags'\\]"),
+        ({"tags": "drawer"}, "must be a list"),
+        ({"tags": ["drawer"]}, "exactly 'label' and 'score'"),
+        ({"tags": [{"label": 3, "score": 0.5}]}, "label must be a string"),
+        ({"tags": [{"label": "drawer", "score": "high"}]}, "score must be a number"),
+        ({"tags": [{"label": "drawer", "score": 1.5}]}, "in \\[0, 1\\]"),
+    ],
+)
+def test_parse_is_strict(reply: dict, why: str) -> None:
+    """Every departure from the tags object is an error that says what is wrong."""
+    with pytest.raises(ValueError, match=why):
+        parse_tags_reply(reply, VOCAB, max_tags=5, min_score=0.0)
+
+
+def test_parse_keeps_the_best_score_per_label_and_the_cap() -> None:
+    """A repeated label keeps its best score; at most max_tags, best first."""
+    reply = {
+        "tags": [
+            {"label": "drawer", "score": 0.2},
+            {"label": "kitchen", "score": 0.5},
+            {"label": "drawer", "score": 0.8},
+            {"label": "handle", "score": 0.5},
+        ]
+    }
+    got = parse_tags_reply(reply, VOCAB, max_tags=2, min_score=0.0)
+    assert (got.tags, got.scores) == (("drawer", "handle"), (0.8, 0.5))
