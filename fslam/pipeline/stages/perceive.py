@@ -36,6 +36,7 @@ from fslam.msgs import (
     codec_for,
 )
 from fslam.perceive import LlmClient, LlmConfig, LlmReasoner, SimLlmConfig, SimulatedLlm, context_caller
+from fslam.perceive.files_segmenter import DetectionFiles, FilesConfig, file_tags, segment_files
 from fslam.perceive.relations2d import PromptSet, Rules2DConfig
 from fslam.perceive.sim_segmenter import SimSegmenter, SimSegmenterConfig
 from fslam.perceive.sim_tagger import SimTagger, SimTaggerConfig
@@ -68,6 +69,7 @@ class TaggerBackend(enum.StrEnum):
     """Open-vocabulary tagger."""
 
     SIMULATED = "simulated"
+    FILES = "files"
     RAM_PLUS = "ram++"
 
 
@@ -82,6 +84,7 @@ class SegmenterBackend(enum.StrEnum):
     """Text-prompted segmenter."""
 
     SIMULATED = "simulated"
+    FILES = "files"
     SAM3 = "sam3"
 
 
@@ -90,13 +93,15 @@ class PerceiveConfig:
     """The 2D functional front end."""
 
     tagger: TaggerBackend = setting(
-        TaggerBackend.SIMULATED, "Tagger: simulated; ram++ is not implemented in this build."
+        TaggerBackend.SIMULATED,
+        "Tagger: simulated (needs /gt), files (the labels of perceive.files); ram++ is not implemented in this build.",
     )
     llm_backend: LlmBackend = setting(
         LlmBackend.SIMULATED, "LLM: simulated (knowledge table, in-process) or http (perceive.llm.base_url)."
     )
     segmenter: SegmenterBackend = setting(
-        SegmenterBackend.SIMULATED, "Segmenter: simulated; sam3 is not implemented in this build."
+        SegmenterBackend.SIMULATED,
+        "Segmenter: simulated (needs /gt), files (perceive.files); sam3 is not implemented in this build.",
     )
     keyframes_only: bool = setting(
         False, "Perceive keyframes only, from the first frame; the paper perceives every frame."
@@ -117,6 +122,7 @@ class PerceiveConfig:
     )
     sim_tagger: SimTaggerConfig = field(default_factory=SimTaggerConfig)
     sim_segmenter: SimSegmenterConfig = field(default_factory=SimSegmenterConfig)
+    files: FilesConfig = field(default_factory=FilesConfig)
 
     def __post_init__(self) -> None:
         check_range("perceive.sim_llm_model (length)", len(self.sim_llm_model), lo=1)
@@ -182,6 +188,13 @@ class BackendEnv:
     seed: int
     live: bool
     gt: GroundTruthView
+    _files: DetectionFiles | None = None
+
+    def detection_files(self) -> DetectionFiles:
+        """The folder of ``perceive.files``, opened once for the files tagger and segmenter together."""
+        if self._files is None:
+            self._files = DetectionFiles(self.cfg.files)
+        return self._files
 
 
 @dataclass(frozen=True)
@@ -324,6 +337,45 @@ def prompt_request(prompts: PromptSet) -> dict[str, Any]:
     }
 
 
+class _FilesTagger:
+    def __init__(self, env: BackendEnv) -> None:
+        self.files = env.detection_files()
+
+    def request(self, ctx: StageContext, frame: Frame) -> dict[str, Any]:
+        ff = self.files.read(ctx.frame, ctx.stamp_ns)
+        return {"backend": "files-tagger", **ff.digest(), "frame": ctx.frame}
+
+    def tag(self, ctx: StageContext, frame: Frame) -> tuple[tuple[str, ...], tuple[float, ...]]:
+        cam = frame.camera
+        return file_tags(self.files.load(ctx.frame, ctx.stamp_ns, width=cam.width, height=cam.height))
+
+
+class _FilesSegmenter:
+    def __init__(self, env: BackendEnv) -> None:
+        self.files = env.detection_files()
+        self.rules = env.cfg.rules
+        self.cfg = {"rules": config_to_dict(env.cfg.rules)}
+
+    def request(self, ctx: StageContext, frame: Frame, prompts: PromptSet) -> dict[str, Any]:
+        ff = self.files.read(ctx.frame, ctx.stamp_ns)
+        return {
+            "backend": "files-segmenter",
+            **ff.digest(),
+            "frame": ctx.frame,
+            "stamp_ns": ctx.stamp_ns,
+            "image_size": [frame.camera.height, frame.camera.width],
+            **prompt_request(prompts),
+            "config": self.cfg,
+        }
+
+    def segment(self, ctx: StageContext, frame: Frame, prompts: PromptSet) -> DetectionSet:
+        w, h = frame.camera.width, frame.camera.height
+        dets = self.files.load(ctx.frame, ctx.stamp_ns, width=w, height=h)
+        return segment_files(
+            dets, prompts, width=w, height=h, rules=self.rules, frame=ctx.frame, stamp_ns=ctx.stamp_ns
+        )
+
+
 def _ram_plus(env: BackendEnv) -> TaggerAdapter:
     raise _not_implemented("perceive.tagger", TaggerBackend.RAM_PLUS.value)
 
@@ -335,12 +387,14 @@ def _sam3(env: BackendEnv) -> SegmenterAdapter:
 #: The tagger back ends (one row per :class:`TaggerBackend` member).
 TAGGERS: dict[TaggerBackend, BackendEntry] = {
     TaggerBackend.SIMULATED: BackendEntry(BackendKind.SIMULATED, _SimTagger, reads_gt=True),
+    TaggerBackend.FILES: BackendEntry(BackendKind.FILES, _FilesTagger),
     TaggerBackend.RAM_PLUS: BackendEntry(BackendKind.REAL, _ram_plus),
 }
 
 #: The segmenter back ends (one row per :class:`SegmenterBackend` member).
 SEGMENTERS: dict[SegmenterBackend, BackendEntry] = {
     SegmenterBackend.SIMULATED: BackendEntry(BackendKind.SIMULATED, _SimSegmenter, reads_gt=True),
+    SegmenterBackend.FILES: BackendEntry(BackendKind.FILES, _FilesSegmenter),
     SegmenterBackend.SAM3: BackendEntry(BackendKind.REAL, _sam3),
 }
 
