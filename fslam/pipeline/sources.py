@@ -61,7 +61,14 @@ def _tum_config() -> type:
     return TumSourceConfig
 
 
-TUM = SourceSpec("tum", _tum_config(), _tum, "A TUM RGB-D sequence folder.", default_pipeline="slam")
+TUM = SourceSpec(
+    "tum",
+    _tum_config(),
+    _tum,
+    "A TUM RGB-D sequence folder (with source.functional_gt: oracle /gt/masks and /gt/scene).",
+    outputs={"/gt/masks": GroundTruthMasks, "/gt/scene": GroundTruthScene},
+    default_pipeline="slam",
+)
 
 
 def _reader_spec(kind: str, module: str, cfg_name: str, doc: str) -> SourceSpec:

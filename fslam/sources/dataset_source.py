@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import json
+import tempfile
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from fslam.config import setting
 from fslam.errors import ConfigError
-from fslam.msgs import Frame
+from fslam.msgs import Frame, GroundTruthMasks, GroundTruthScene
+from fslam.sources.errors import SourceError
+from fslam.sources.oracle import (
+    OracleConfig,
+    OracleProjector,
+    describe_gt,
+    export_openfungraph,
+    load_functional_gt,
+)
 from fslam.sources.tum import TumConfig, open_tum
 
 __all__ = ["ReaderSource", "TumSource", "TumSourceConfig", "open_reader_source"]
@@ -21,16 +31,31 @@ class TumSourceConfig:
 
     path: str = setting("", "The sequence folder (``fslam record tum:<folder>`` sets it).")
     tum: TumConfig = field(default_factory=TumConfig)
+    functional_gt: str = setting(
+        "",
+        "Hand-made functional ground truth (fslam.functional_gt JSON, boxes in the ground-truth pose frame; "
+        "relative to the working directory): the source then emits /gt/scene and depth-tested /gt/masks "
+        "(oracle perception) and attaches the graph ground truth. Empty = none.",
+    )
+    oracle: OracleConfig = field(default_factory=OracleConfig)
 
 
 class TumSource:
-    """Frames of a TUM RGB-D sequence with their ground-truth poses (when the folder has them)."""
+    """Frames of a TUM RGB-D sequence with their ground-truth poses (when the folder has them).
+
+    With ``functional_gt`` set, every frame also carries ``/gt/masks``: the ground-truth boxes projected
+    from the frame's ground-truth pose and kept where the measured depth agrees
+    (:class:`~fslam.sources.oracle.OracleProjector`); frame 0 carries ``/gt/scene``. The simulated
+    perception back ends read them as on the synthetic world: oracle perception on real frames.
+    """
 
     def __init__(self, cfg: TumSourceConfig) -> None:
         if not cfg.path:
             raise ConfigError("source.path: no TUM folder given (fslam record tum:<folder> ...)")
         self.cfg = cfg
         self.seq = open_tum(Path(cfg.path), cfg.tum)
+        self.gt = load_functional_gt(cfg.functional_gt) if cfg.functional_gt else None
+        self.scene: Any = self.gt.to_scene() if self.gt is not None else None
 
     def num_frames(self) -> int:
         """Frames in the sequence."""
@@ -38,19 +63,75 @@ class TumSource:
 
     def describe(self) -> dict[str, Any]:
         """Source description for the log."""
-        return self.seq.describe()
+        out = self.seq.describe()
+        if self.gt is not None:
+            out["functional_gt"] = describe_gt(self.gt)
+            out["perception_ground_truth"] = "oracle: hand-made boxes projected with a depth test"
+        return out
 
     def attachments(self) -> list[tuple[str, str, bytes]]:
-        """The ground-truth file, when the folder has one."""
+        """The ground-truth file, when the folder has one; the functional ground truth, when configured."""
+        out = []
         p = self.seq.groundtruth_file
-        if p is None:
-            return []
-        return [(f"ground_truth/{p.name}", "text/plain", p.read_bytes())]
+        if p is not None:
+            out.append((f"ground_truth/{p.name}", "text/plain", p.read_bytes()))
+        if self.gt is not None:
+            out.append(
+                (
+                    "ground_truth/functional_gt.json",
+                    "application/json",
+                    Path(self.cfg.functional_gt).read_bytes(),
+                )
+            )
+            out.append(
+                (
+                    "ground_truth/scene.json",
+                    "application/json",
+                    json.dumps(self.scene.to_dict(), sort_keys=True).encode(),
+                )
+            )
+            with tempfile.TemporaryDirectory() as tmp:
+                export_openfungraph(
+                    self.gt,
+                    tmp,
+                    self.cfg.oracle.point_spacing_m,
+                    hierarchy=self.cfg.oracle.hierarchy_relations,
+                )
+                for f in sorted(Path(tmp).rglob("*")):
+                    if f.is_file():
+                        media = "application/json" if f.suffix == ".json" else "application/octet-stream"
+                        out.append(
+                            (f"ground_truth/fungraph/{f.relative_to(tmp).as_posix()}", media, f.read_bytes())
+                        )
+        return out
 
-    def frames(self) -> Iterator[Frame]:
-        """The frames in order."""
+    def frames(self) -> Iterator[Frame | tuple[Frame, Mapping[str, Any]]]:
+        """The frames in order; with a functional ground truth, each with its ``/gt`` messages."""
+        if self.gt is None:
+            for f in self.seq:
+                yield f.to_msg()
+            return
+        from fslam.sources.synthetic.scene import SCENE_SCHEMA
+
+        projector = OracleProjector(self.scene, self.seq.camera, self.cfg.oracle)
+        scene_json = json.dumps(self.scene.to_dict(), sort_keys=True, separators=(",", ":"))
+        schema = "/".join(str(p) for p in SCENE_SCHEMA)
         for f in self.seq:
-            yield f.to_msg()
+            if f.T_world_cam_gt is None:
+                raise SourceError(
+                    f"{f.rgb_path}: frame {f.index} has no ground-truth pose; source.functional_gt needs one "
+                    "on every frame to project the boxes"
+                )
+            if f.depth is None:
+                raise SourceError(
+                    f"{f.rgb_path}: frame {f.index} has no depth; the oracle's depth test needs it"
+                )
+            msg = f.to_msg()
+            instance, role = projector.project(f.T_world_cam_gt, f.depth_m())
+            extras: dict[str, Any] = {"/gt/masks": GroundTruthMasks(f.index, f.stamp_ns, instance, role)}
+            if f.index == 0:
+                extras["/gt/scene"] = GroundTruthScene(0, f.stamp_ns, schema, scene_json)
+            yield msg, extras
 
 
 def _reader_config(kind: str, cfg_type: type, doc: str) -> type:
