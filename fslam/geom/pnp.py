@@ -32,6 +32,7 @@ __all__ = [
     "feature_chi2",
     "gauss_newton_pose",
     "pnp_ransac",
+    "pose_information",
 ]
 
 #: 95 % chi-square quantiles for 2 (pixel) and 3 (pixel + depth) degrees of freedom.
@@ -255,3 +256,24 @@ def gauss_newton_pose(
         if float(np.linalg.norm(delta)) < tol:
             break
     return T, done
+
+
+def pose_information(blocks: Sequence[tuple[LinearBlock, float]]) -> np.ndarray:
+    """Information ``JᵀWJ`` of a pose from whitened residual blocks at the solution.
+
+    ``W`` holds each residual's Huber weight (``min(1, k / ‖r‖)``, as in the Gauss-Newton that found
+    the pose), so down-weighted correspondences count as little as they did in the fit. The
+    Jacobians are those of a left perturbation ``Exp(δ) · T_cam_ref``; the same matrix is the
+    information of ``T_ref_cam = T_cam_ref⁻¹`` under a right perturbation (``ε = -δ``), the
+    convention of a gtsam between-factor on ``T_ref_cam``. Tangent order [rotation, translation].
+    """
+    H = np.zeros((6, 6))
+    for block, huber_k in blocks:
+        m, d = block.r.shape[:2]
+        if m == 0:
+            continue
+        norm = np.sqrt(np.einsum("ij,ij->i", block.r, block.r))
+        w = np.where(norm <= huber_k, 1.0, huber_k / np.maximum(norm, 1e-12))
+        Jf = block.J.reshape(m * d, 6)
+        H += (Jf * np.repeat(w, d)[:, None]).T @ Jf
+    return 0.5 * (H + H.T)

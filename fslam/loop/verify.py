@@ -12,7 +12,9 @@ Two methods:
 Acceptance needs at least ``min_inliers`` inliers, an inlier fraction (inliers / matches) of at least
 ``min_inlier_frac`` and, for ``pnp``, a fraction of the smaller keyframe's 3D features of at least
 ``min_match_frac``. The result carries the relative pose ``T_a_b`` (pose of ``b`` in ``a``'s camera
-frame, the loop-factor measurement) and, when rejected, the reason.
+frame, the loop-factor measurement), its information matrix from the inlier geometry of the fit
+(the Gauss-Newton ``JᵀWJ`` of the pixel + depth residuals over the final inliers for ``pnp``, of the
+3D point residuals for ``rigid3d``), and, when rejected, the reason.
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ import numpy as np
 from fslam.config import check_range, setting
 from fslam.geom.features import FeatureSet, PoseSolverParams, RelativePose, appearance_pose, guided_pose
 from fslam.geom.matching import ratio_matches
-from fslam.geom.pnp import FeatureResidualModel, PnpSolver
-from fslam.geom.se3 import inv_T, rotation_angle_rad
+from fslam.geom.pnp import FeatureResidualModel, LinearBlock, PnpSolver, feature_block, pose_information
+from fslam.geom.se3 import hat, inv_T, rotation_angle_rad
 from fslam.geom.sim3 import umeyama
 from fslam.loop.errors import LoopError
 from fslam.msgs import CameraIntrinsics
@@ -130,6 +132,9 @@ class PairVerification:
         T_a_b: 4×4 float64 pose of ``b`` in ``a``'s camera frame (identity when no estimate).
         direction_rot_rad: Rotation between the a→b and b→a estimates (NaN when not checked).
         direction_trans_m: Translation between them (NaN when not checked).
+        information_ab: 6×6 float64 information of ``T_a_b`` (tangent [rotation, translation], right
+            perturbation ``T_a_b · Exp(ε)``, gtsam's between-factor convention) from the inliers of the
+            estimate kept; None when there is no estimate.
     """
 
     kf_a: int
@@ -144,6 +149,43 @@ class PairVerification:
     T_a_b: np.ndarray
     direction_rot_rad: float
     direction_trans_m: float
+    information_ab: np.ndarray | None = None
+
+
+def _adjoint(T: np.ndarray) -> np.ndarray:
+    """SE(3) adjoint in the [rotation, translation] tangent order: ``Exp(Ad(T) ξ) = T Exp(ξ) T⁻¹``."""
+    R, t = T[:3, :3], T[:3, 3]
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[3:, :3] = hat(t) @ R
+    A[3:, 3:] = R
+    return A
+
+
+def _right_information(info_left: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Information of ``T`` under a right perturbation from the information under a left one.
+
+    ``Exp(δ) T = T Exp(ε)`` with ``δ = Ad(T) ε``, so ``Λ_ε = Ad(T)ᵀ Λ_δ Ad(T)``.
+    """
+    A = _adjoint(T)
+    out = A.T @ info_left @ A
+    return 0.5 * (out + out.T)
+
+
+def _pnp_information(
+    ref: FeatureSet, cur: FeatureSet, camera: CameraIntrinsics, est: RelativePose, params: PoseSolverParams
+) -> np.ndarray:
+    """``JᵀWJ`` of ``est.T_cam_ref`` under a left perturbation, over the estimate's inliers."""
+    mi = est.matches.subset(est.inliers)
+    blk = feature_block(
+        est.T_cam_ref,
+        ref.points_cam[mi.idx_a],
+        cur.keypoints_px[mi.idx_b],
+        cur.depth_m[mi.idx_b],
+        camera,
+        params.model,
+    )
+    return pose_information([(blk, params.model.huber_k)])
 
 
 def _features(kf: KeyframeFeatureSet, what: str) -> FeatureSet:
@@ -196,6 +238,7 @@ def _result(
     T_a_b: np.ndarray | None = None,
     d_rot: float = float("nan"),
     d_trans: float = float("nan"),
+    information: np.ndarray | None = None,
 ) -> PairVerification:
     frac = n_inliers / n_matches if n_matches else 0.0
     return PairVerification(
@@ -211,11 +254,15 @@ def _result(
         np.eye(4) if T_a_b is None else T_a_b,
         d_rot,
         d_trans,
+        information,
     )
 
 
-def _rigid3d(fa: FeatureSet, fb: FeatureSet, cfg: VerifyConfig) -> tuple[np.ndarray | None, int, int]:
-    """3D-3D RANSAC: returns ``T_a_b``, matches with depth on both sides, inliers."""
+def _rigid3d(
+    fa: FeatureSet, fb: FeatureSet, cfg: VerifyConfig
+) -> tuple[np.ndarray | None, int, int, np.ndarray | None]:
+    """3D-3D RANSAC: returns ``T_a_b``, matches with depth on both sides, inliers, and the information
+    of ``T_a_b`` (right perturbation) from the inliers' 3D residuals."""
     m = ratio_matches(
         fb.descriptors, fa.descriptors, ratio=cfg.ratio, max_distance=cfg.max_hamming, mask_a=fb.has_depth
     )
@@ -223,7 +270,7 @@ def _rigid3d(fa: FeatureSet, fb: FeatureSet, cfg: VerifyConfig) -> tuple[np.ndar
     m = m.subset(both)
     n = len(m)
     if n < max(3, cfg.min_matches):
-        return None, n, 0
+        return None, n, 0, None
     Pb = fb.points_cam[m.idx_a]
     Pa = fa.points_cam[m.idx_b]
     thr = cfg.rigid_inlier_m + 0.02 * Pa[:, 2]
@@ -238,12 +285,23 @@ def _rigid3d(fa: FeatureSet, fb: FeatureSet, cfg: VerifyConfig) -> tuple[np.ndar
         if inl.sum() > best_inl.sum():
             best_inl = inl
     if best_inl.sum() < 3:
-        return None, n, int(best_inl.sum())
+        return None, n, int(best_inl.sum()), None
     S = umeyama(Pb[best_inl], Pa[best_inl], with_scale=False)
     inl = np.linalg.norm(S.apply(Pb) - Pa, axis=1) < thr
     if inl.sum() >= 3:
         S = umeyama(Pb[inl], Pa[inl], with_scale=False)
-    return S.rigid(), n, int(inl.sum())
+    T_ab = S.rigid()
+    # Residual T_a_b p_b - p_a under T_a_b Exp(ε): d/dε = R [-hat(p_b), I]; both points are noisy.
+    P, Q = Pb[inl], Pa[inl]
+    sd = np.sqrt(2.0) * (cfg.depth_sigma_m + cfg.depth_sigma_quad * Q[:, 2] ** 2)
+    R = T_ab[:3, :3]
+    J = np.zeros((len(P), 3, 6))
+    J[:, :, :3] = -np.einsum("ij,njk->nik", R, np.stack([hat(p) for p in P]))
+    J[:, :, 3:] = R
+    J /= sd[:, None, None]
+    r = (P @ R.T + T_ab[:3, 3] - Q) / sd[:, None]
+    info = pose_information([(LinearBlock(r, J), float("inf"))])
+    return T_ab, n, int(inl.sum()), info
 
 
 def verify_pair(
@@ -274,12 +332,12 @@ def verify_pair(
             f"3D features {fa.n_depth} / {fb.n_depth} < {cfg.min_inliers}",
         )
     if cfg.method is VerifyMethod.RIGID3D:
-        T_ab, n_m, n_in = _rigid3d(fa, fb, cfg)
+        T_ab, n_m, n_in, info = _rigid3d(fa, fb, cfg)
         frac_small = n_in / n_small
         if T_ab is None:
             reason = RejectReason.TOO_FEW_MATCHES if n_m < cfg.min_matches else RejectReason.NO_CONSENSUS
             return _result(a, b, reason, f"{n_m} 3D-3D matches, {n_in} inliers", n_m, n_in, frac_small)
-        return _decide(a, b, cfg, n_m, n_in, frac_small, T_ab, float("nan"), float("nan"))
+        return _decide(a, b, cfg, n_m, n_in, frac_small, T_ab, float("nan"), float("nan"), info)
 
     p = _params(cfg)
     m0 = ratio_matches(
@@ -294,6 +352,8 @@ def verify_pair(
         )
     T_ab = inv_T(ab.T_cam_ref)
     n_m, n_in = len(ab.matches), ab.n_inliers
+    # ab.T_cam_ref is T_b_a: a left perturbation of it is a right one of T_a_b (sign aside).
+    info_ab = _pnp_information(fa, fb, ca, ab, p)
     d_rot = d_trans = float("nan")
     if cfg.both_directions:
         ba = _pnp_direction(fb, fa, ca, p)  # T_a_b directly
@@ -320,7 +380,8 @@ def verify_pair(
         # Both estimates are valid measurements of the same pose: keep the better supported one.
         if ba.n_inliers > ab.n_inliers:
             T_ab, n_m, n_in = ba.T_cam_ref, len(ba.matches), ba.n_inliers
-    return _decide(a, b, cfg, n_m, n_in, n_in / n_small, T_ab, d_rot, d_trans)
+            info_ab = _right_information(_pnp_information(fb, fa, ca, ba, p), T_ab)
+    return _decide(a, b, cfg, n_m, n_in, n_in / n_small, T_ab, d_rot, d_trans, info_ab)
 
 
 def _decide(
@@ -333,6 +394,7 @@ def _decide(
     T_ab: np.ndarray,
     d_rot: float,
     d_trans: float,
+    information: np.ndarray | None = None,
 ) -> PairVerification:
     frac = n_in / n_m if n_m else 0.0
     stats = f"{n_in} inliers of {n_m} matches ({frac:.2f}), {match_frac:.3f} of the 3D features"
@@ -344,4 +406,4 @@ def _decide(
         reason = RejectReason.LOW_MATCH_FRACTION
     else:
         reason = RejectReason.ACCEPTED
-    return _result(a, b, reason, stats, n_m, n_in, match_frac, T_ab, d_rot, d_trans)
+    return _result(a, b, reason, stats, n_m, n_in, match_frac, T_ab, d_rot, d_trans, information)

@@ -79,6 +79,10 @@ class Verification(Value):
         detail: The numbers behind the decision.
         streams: Every stream that proposed the pair, in :class:`CandidateStream` order (v2; empty in v1
             logs, whose only stream was ``visual``).
+        information: 6×6 float64 information matrix of ``T_query_match`` from the inlier geometry of
+            the fit (v3), tangent order [rotation rad, translation m], right perturbation
+            ``T_query_match · Exp(ε)``; ``None`` when there was no fit and in older logs (the optimiser
+            then uses its configured loop sigmas).
     """
 
     kf_query: int
@@ -91,12 +95,14 @@ class Verification(Value):
     reason: str
     detail: str
     streams: tuple[CandidateStream, ...] = ()
+    information: np.ndarray | None = None
 
 
-@message(version=2)
+@message(version=3)
 @dataclass(frozen=True, eq=False)
 class VerificationResult(Value):
-    """Verification outcomes for the candidates of a query keyframe (v2: ``Verification.streams``)."""
+    """Verification outcomes for the candidates of a query keyframe (v2: ``Verification.streams``;
+    v3: ``Verification.information``)."""
 
     frame: int
     stamp_ns: int

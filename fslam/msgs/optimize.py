@@ -12,7 +12,7 @@ from fslam.msgs.loop import CandidateStream
 __all__ = ["LoopGateDecision", "LoopGateSet", "PoseUpdate"]
 
 
-@message(version=1)
+@message(version=2)
 @dataclass(frozen=True, eq=False)
 class PoseUpdate(Value):
     """Optimised keyframe poses, applied at a recorded frame.
@@ -20,9 +20,15 @@ class PoseUpdate(Value):
     Live, the optimiser may finish while later frames arrive; ``apply_at_frame`` records when its
     result took effect, and replay applies it at the same frame.
 
+    Since v2 an update holds only the keyframes that *changed* (``docs/optimize.md``): those added to
+    the graph since the previous update, and those whose optimised pose differs in any bit from the
+    pose the last update holding them carried. Every other keyframe keeps that earlier pose, so "the
+    latest update that holds the keyframe" rebuilds the optimiser's full solution exactly. v1 updates
+    held every keyframe (the same rule reads both).
+
     Attributes:
         apply_at_frame: First frame whose stages see these poses.
-        kf_ids: Keyframe ids, one per pose.
+        kf_ids: Keyframe ids, one per pose (ascending).
         T_world_kf: K×4×4 float64 optimised keyframe poses.
         scale: K float64 Sim3 scales (1 for SE3 backbones).
         n_loop_factors: Loop factors in the graph.
@@ -31,6 +37,8 @@ class PoseUpdate(Value):
         iterations: Optimiser iterations.
         error_before: Graph error before optimisation.
         error_after: Graph error after optimisation.
+        n_graph_keyframes: Keyframes in the pose graph at this update (v2; 0 in v1 logs, whose
+            updates held all of them).
     """
 
     frame: int
@@ -45,6 +53,7 @@ class PoseUpdate(Value):
     iterations: int
     error_before: float
     error_after: float
+    n_graph_keyframes: int = 0
 
 
 @dataclass(frozen=True, eq=False)

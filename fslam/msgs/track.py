@@ -29,7 +29,7 @@ class TrackStatus(enum.StrEnum):
     RELOCALIZED = "relocalized"
 
 
-@message(version=1)
+@message(version=2)
 @dataclass(frozen=True, eq=False)
 class TrackingResult(Value):
     """Pose of a frame relative to its reference keyframe, and the keyframe decision.
@@ -51,6 +51,11 @@ class TrackingResult(Value):
         match_frac: Fraction of the keyframe's features still matched (the keyframe trigger).
         reloc_kf_id: Keyframe the frame relocalised against (-1 when none).
         note: Short human-readable reason for the decision.
+        odom_information: 6×6 float64 information matrix of ``T_kf_cam`` (v2), tangent order
+            [rotation rad, translation m], for a right perturbation ``T_kf_cam · Exp(ε)`` (gtsam's
+            ``BetweenFactorPose3`` convention): the backbone's own uncertainty of the keyframe's
+            odometry. Set on keyframes only; ``None`` otherwise and in v1 logs (the optimiser then
+            uses its configured sigmas).
     """
 
     frame: int
@@ -66,6 +71,7 @@ class TrackingResult(Value):
     match_frac: float
     reloc_kf_id: int
     note: str
+    odom_information: np.ndarray | None = None
 
 
 class PointMapSource(enum.StrEnum):

@@ -10,12 +10,20 @@ Keyframe ``k`` is variable ``X(k)``: a ``Pose3`` (camera-to-world ``T_world_kf``
   (``Solver.GNC_TLS``, Yang et al. 2020, ``gtsam.GncLMOptimizer``) with the prior and odometry
   declared known inliers.
 
-:meth:`PoseGraph.optimize` re-optimises the whole graph with batch Levenberg-Marquardt (warm started
-from the previous solution). When the only change since the last call is new keyframes each attached
-by a single odometry factor, the optimum is known in closed form (the new poses are the composition
-of the odometry, nothing else moves) and no solver runs. Every loop factor reports a weight in [0, 1]:
-the GNC weight, or the robust kernel's IRLS weight at the solution (1 without a kernel), so a wrong
-loop can be shown rejected.
+:meth:`PoseGraph.optimize` updates the solution. With ``Solver.ISAM2`` (the default) the factors and
+keyframes added since the last solver run go into gtsam's ISAM2, which re-eliminates only the part of
+the Bayes tree they touch; the estimates, errors and loop weights are then refreshed only for the
+keyframes whose estimate moved, so a step costs what the loop touches, not the size of the graph
+(``docs/optimize.md``). The batch solvers re-optimise the whole graph (warm started from the
+previous solution). When the only change since the last call is new keyframes each attached by a
+single odometry factor, the optimum is known in closed form (the new poses are the composition of
+the odometry, nothing else moves) and no solver runs; ISAM2 receives those factors with the next
+step that needs the solver. Every loop factor reports a weight in [0, 1]: the GNC weight, or the
+robust kernel's IRLS weight at the solution (1 without a kernel), so a wrong loop can be shown
+rejected.
+
+Each factor's noise is either diagonal sigmas (the configured defaults) or a full information
+matrix from the backbone (:meth:`PoseGraph.add_odometry`, :meth:`PoseGraph.add_loop`).
 """
 
 from __future__ import annotations
@@ -60,7 +68,7 @@ class PoseGraphConfig:
 
     similarity: bool = setting(False, "Optimise Sim(3) keyframe poses (scale-drifting backbones).")
     solver: Solver = setting(
-        Solver.LM, "Solver: lm (batch), gnc_tls / gnc_gm (batch GNC), or isam2 (incremental)."
+        Solver.ISAM2, "Solver: isam2 (incremental), lm (batch), or gnc_tls / gnc_gm (batch GNC)."
     )
     loop_kernel: RobustKernel = setting(RobustKernel.HUBER, "Robust kernel on loop factors (lm and isam2).")
     kernel_k: float = setting(
@@ -142,6 +150,9 @@ class PoseGraphResult:
         error_before: Graph error (½ Σ squared whitened residuals, robust loss where used) at the
             initial values.
         error_after: Graph error at the solution.
+        moved: Keyframes whose estimate this call changed, ascending: every keyframe for a batch
+            solve, the keyframes ISAM2 moved (bitwise) plus the keyframes new to it for an ISAM2
+            step, the new keyframes for a closed-form extension.
     """
 
     kf_ids: tuple[int, ...]
@@ -151,6 +162,7 @@ class PoseGraphResult:
     iterations: int
     error_before: float
     error_after: float
+    moved: tuple[int, ...] = ()
 
     def pose(self, kf_id: int) -> np.ndarray:
         """``T_world_kf`` of one keyframe."""
@@ -167,6 +179,7 @@ class _Edge:
     T_a_b: np.ndarray
     scale_ab: float
     sigmas: np.ndarray
+    information: np.ndarray | None = None
 
 
 def _to_gtsam(T: np.ndarray, scale: float, similarity: bool) -> gtsam.Pose3 | gtsam.Similarity3:
@@ -212,6 +225,21 @@ class PoseGraph:
         self._values: gtsam.Values | None = None
         self._isam: gtsam.ISAM2 | None = None
         self._n_factors_in_isam = 0
+        self._n_kfs_in_isam = 0
+        self._isam_keys = gtsam.KeyVector()
+        self._isam_kfs: list[int] = []
+        self._isam_row_of_key: dict[int, int] = {}
+        self._delta = np.zeros((0, 7 if self.config.similarity else 6))
+        self._factor_err = np.zeros(0)
+        self._factor_kfs: list[tuple[int, ...]] = []
+        self._factors_of: dict[int, list[int]] = {}
+        self._loop_of_factor: dict[int, int] = {}
+        self._weights = np.ones(0)
+        self._row: dict[int, int] = {}
+        self._buf_T = np.zeros((0, 4, 4))
+        self._buf_s = np.zeros(0)
+        self._rows_ascending = True
+        self._max_row_kf = -1
         self._init_order: list[int] = []
         self._n_init_seen = 0
         self._n_propagated = 0
@@ -251,7 +279,7 @@ class PoseGraph:
         self._uf[kf_id] = kf_id
         if self._first is None:
             self._first = kf_id
-            self._graph.add(self._prior(T, float(scale)))
+            self._add_factor(self._prior(T, float(scale)), (kf_id,))
 
     def add_odometry(
         self,
@@ -261,6 +289,7 @@ class PoseGraph:
         *,
         scale_ab: float = 1.0,
         sigmas: np.ndarray | None = None,
+        information: np.ndarray | None = None,
     ) -> int:
         """Add an odometry (tracking) constraint ``T_a_b`` (pose of ``b`` in ``a``'s frame).
 
@@ -271,14 +300,17 @@ class PoseGraph:
             scale_ab: Relative Sim(3) scale (ignored for SE(3)).
             sigmas: 6 (SE(3): rot rad ×3, trans m ×3) or 7 (Sim(3): + log-scale) standard deviations;
                 the configured defaults when omitted.
+            information: 6×6 information matrix of ``T_a_b`` (tangent [rotation, translation], right
+                perturbation ``T_a_b · Exp(ε)``), e.g. the tracker's; replaces ``sigmas``. For
+                Sim(3) the log-scale keeps its sigma.
 
         Returns:
             The odometry factor's index.
         """
-        edge = self._edge(kf_a, kf_b, T_a_b, scale_ab, sigmas, loop=False)
+        edge = self._edge(kf_a, kf_b, T_a_b, scale_ab, sigmas, loop=False, information=information)
         self._odom.append(edge)
         self._union(edge.kf_a, edge.kf_b)
-        self._graph.add(self._between(edge, self._noise(edge.sigmas)))
+        self._add_factor(self._between(edge, self._edge_noise(edge)), (edge.kf_a, edge.kf_b))
         return len(self._odom) - 1
 
     def add_loop(
@@ -289,19 +321,24 @@ class PoseGraph:
         *,
         scale_ab: float = 1.0,
         sigmas: np.ndarray | None = None,
+        information: np.ndarray | None = None,
     ) -> int:
-        """Add a loop constraint from a verified candidate (same conventions as :meth:`add_odometry`).
+        """Add a loop constraint from a verified candidate (same conventions as :meth:`add_odometry`;
+        ``information`` is e.g. the verification's inlier geometry).
 
         Returns:
             The loop's index (its position in :attr:`PoseGraphResult.loops`).
         """
-        edge = self._edge(kf_a, kf_b, T_a_b, scale_ab, sigmas, loop=True)
+        edge = self._edge(kf_a, kf_b, T_a_b, scale_ab, sigmas, loop=True, information=information)
         self._loops.append(edge)
         self._union(edge.kf_a, edge.kf_b)
-        base = self._noise(edge.sigmas)
-        self._loop_factor_idx.append(int(self._graph.size()))
-        self._graph.add(self._between(edge, self._robust(base)))
+        base = self._edge_noise(edge)
+        idx = int(self._graph.size())
+        self._loop_factor_idx.append(idx)
+        self._loop_of_factor[idx] = len(self._loops) - 1
+        self._add_factor(self._between(edge, self._robust(base)), (edge.kf_a, edge.kf_b))
         self._loop_base.append(self._between(edge, base))
+        self._weights = np.append(self._weights, 1.0)
         return len(self._loops) - 1
 
     def pose_estimate(self, kf_id: int) -> np.ndarray:
@@ -344,8 +381,8 @@ class PoseGraph:
         self._n_opt_kfs = len(self._init_order)
         self._n_odom_at_opt = len(self._odom)
         self._n_loops_at_opt = len(self._loops)
-        if self.config.solver is Solver.ISAM2:
-            return self._isam2_step(new_kfs, est, loops_added=len(self._loops) > n_loops_before)
+        if self.config.solver is Solver.ISAM2 and not (chain_only and last is not None):
+            return self._isam2_step(est, loops_added=len(self._loops) > n_loops_before)
         if chain_only and last is not None:
             # Each new keyframe hangs on one odometry factor: composing it has zero residual and
             # leaves the optimum of the rest unchanged.
@@ -355,7 +392,9 @@ class PoseGraph:
                 s_all = np.concatenate([last.scale, np.array([est[k][1] for k in new_kfs])])
             else:
                 ids, T_all, s_all = self._stacked(est)
-            res = PoseGraphResult(ids, T_all, s_all, last.loops, 0, last.error_after, last.error_after)
+            res = PoseGraphResult(
+                ids, T_all, s_all, last.loops, 0, last.error_after, last.error_after, tuple(sorted(new_kfs))
+            )
             self._last = res
             return res
         error_before = float(self._graph.error(self._values))
@@ -375,56 +414,130 @@ class PoseGraph:
             for i, e in enumerate(self._loops)
         )
         ids, T_all, s_all = self._stacked(est)
-        res = PoseGraphResult(ids, T_all, s_all, reports, iterations, error_before, error_after)
+        res = PoseGraphResult(ids, T_all, s_all, reports, iterations, error_before, error_after, ids)
         self._last = res
         return res
 
-    def _isam2_step(
-        self, new_kfs: list[int], est: dict[int, tuple[np.ndarray, float]], *, loops_added: bool
-    ) -> PoseGraphResult:
-        """Incremental update: the factors and keyframes added since the last call go into ISAM2."""
+    def _isam2_step(self, est: dict[int, tuple[np.ndarray, float]], *, loops_added: bool) -> PoseGraphResult:
+        """Incremental update: the factors and keyframes not yet in ISAM2 go in; then only the keyframes
+        whose estimate moved are read back, and only the factors touching them are re-evaluated."""
         c = self.config
         if self._isam is None:
             params = gtsam.ISAM2Params()
             params.setRelinearizeThreshold(c.isam2_relinearize_threshold)
             params.relinearizeSkip = 1
             self._isam = gtsam.ISAM2(params)
+        assert self._values is not None
+        f0, f1 = self._n_factors_in_isam, int(self._graph.size())
         new_factors = gtsam.NonlinearFactorGraph()
-        for i in range(self._n_factors_in_isam, int(self._graph.size())):
+        for i in range(f0, f1):
             new_factors.add(self._graph.at(i))
-        self._n_factors_in_isam = int(self._graph.size())
+        self._n_factors_in_isam = f1
+        new_kfs = self._init_order[self._n_kfs_in_isam :]
+        self._n_kfs_in_isam = len(self._init_order)
         new_values = gtsam.Values()
         for k in new_kfs:
             T, sc = est[k]
             new_values.insert(X(k), _to_gtsam(T, sc, self._sim))
-        assert self._values is not None
-        error_before = float(self._graph.error(self._values))
-        self._isam.update(new_factors, new_values)
+            self._isam_row_of_key[int(X(k))] = len(self._isam_kfs)
+            self._isam_keys.append(X(k))
+            self._isam_kfs.append(k)
+        if len(self._factor_err) < f1:
+            self._factor_err = np.concatenate([self._factor_err, np.zeros(f1 - len(self._factor_err))])
+        for i in range(f0, f1):
+            self._factor_err[i] = float(self._graph.at(i).error(self._values))
+        error_before = float(self._factor_err.sum())
+        marked: set[int] = set()
+        result = self._isam.update(new_factors, new_values)
+        marked.update(int(k) for k in result.getMarkedKeys())
         iterations = 1
         if loops_added:
             for _ in range(c.isam2_extra_updates):
-                self._isam.update()
+                result = self._isam.update()
+                marked.update(int(k) for k in result.getMarkedKeys())
                 iterations += 1
-        values = self._isam.calculateEstimate()
-        self._values = values
-        self._estimate = est = self._estimates_from(values)
-        weights = self._kernel_weights(values)
-        reports = tuple(
-            LoopFactorReport(
-                i,
-                e.kf_a,
-                e.kf_b,
-                float(weights[i]),
-                float(weights[i]) >= c.loop_reject_weight,
-                2.0 * float(self._loop_base[i].error(values)),
+        dim = 7 if self._sim else 6
+        delta = np.asarray(self._isam.getDelta().vector(self._isam_keys)).reshape(-1, dim)
+        n_old = len(self._delta)
+        # An estimate is theta ⊕ delta: a keyframe moved iff its delta changed bitwise or its theta
+        # may have been relinearised (ISAM2 reports those among its marked keys), or it is new.
+        differs = np.any(delta[:n_old].view(np.uint64) != self._delta.view(np.uint64), axis=1)
+        rows = set(np.flatnonzero(differs).tolist())
+        rows.update(range(n_old, len(delta)))
+        key_row = self._isam_row_of_key
+        rows.update(key_row[k] for k in marked if k in key_row)
+        self._delta = delta
+        moved = sorted(self._isam_kfs[r] for r in rows)
+        for k in moved:
+            v = (
+                self._isam.calculateEstimateSimilarity3(X(k))
+                if self._sim
+                else self._isam.calculateEstimatePose3(X(k))
             )
-            for i, e in enumerate(self._loops)
-        )
-        ids, T_all, s_all = self._stacked(est)
-        error_after = float(self._graph.error(values))
-        res = PoseGraphResult(ids, T_all, s_all, reports, iterations, error_before, error_after)
+            self._values.update(X(k), v)
+            est[k] = _from_gtsam(v)
+        self._estimate = est
+        self._set_rows(moved, est)
+        touched = sorted({f for k in moved for f in self._factors_of.get(k, ())} | set(range(f0, f1)))
+        kernel = self._kernel()
+        touched_loops = set()
+        for f in touched:
+            self._factor_err[f] = float(self._graph.at(f).error(self._values))
+            li = self._loop_of_factor.get(f)
+            if li is not None:
+                touched_loops.add(li)
+            if li is not None and kernel is not None:
+                d = float(np.sqrt(2.0 * self._loop_base[li].error(self._values)))
+                self._weights[li] = float(kernel.weight(d))  # type: ignore[attr-defined]
+        error_after = float(self._factor_err.sum())
+        reports = self._reports(self._values, touched_loops)
+        ids, T_all, s_all = self._rows_result()
+        res = PoseGraphResult(ids, T_all, s_all, reports, iterations, error_before, error_after, tuple(moved))
         self._last = res
         return res
+
+    def _reports(self, values: gtsam.Values, touched: set[int]) -> tuple[LoopFactorReport, ...]:
+        """Loop reports: recomputed for the loops whose factor was re-evaluated, else kept."""
+        c = self.config
+        last = self._last.loops if self._last is not None else ()
+        out = []
+        for i, e in enumerate(self._loops):
+            if i < len(last) and i not in touched:
+                out.append(last[i])
+                continue
+            w = float(self._weights[i])
+            chi2 = 2.0 * float(self._loop_base[i].error(values))
+            out.append(LoopFactorReport(i, e.kf_a, e.kf_b, w, w >= c.loop_reject_weight, chi2))
+        return tuple(out)
+
+    def _set_rows(self, kfs: list[int], est: dict[int, tuple[np.ndarray, float]]) -> None:
+        """Copy estimates into the row buffer (rows in the order keyframes were added)."""
+        for k in kfs:
+            r = self._row.get(k)
+            if r is None:
+                r = len(self._row)
+                if self._row and k < self._max_row_kf:
+                    self._rows_ascending = False
+                self._max_row_kf = max(self._max_row_kf, k)
+                self._row[k] = r
+                if r >= len(self._buf_T):
+                    cap = max(16, 2 * len(self._buf_T))
+                    T_new = np.zeros((cap, 4, 4))
+                    T_new[: len(self._buf_T)] = self._buf_T
+                    s_new = np.ones(cap)
+                    s_new[: len(self._buf_s)] = self._buf_s
+                    self._buf_T, self._buf_s = T_new, s_new
+            T, sc = est[k]
+            self._buf_T[r] = T
+            self._buf_s[r] = sc
+
+    def _rows_result(self) -> tuple[tuple[int, ...], np.ndarray, np.ndarray]:
+        n = len(self._row)
+        ids = list(self._row)
+        if self._rows_ascending:
+            return tuple(ids), self._buf_T[:n].copy(), self._buf_s[:n].copy()
+        order = np.argsort(np.array(ids), kind="stable")
+        return tuple(ids[i] for i in order), self._buf_T[:n][order], self._buf_s[:n][order]
 
     def _stacked(
         self, est: dict[int, tuple[np.ndarray, float]]
@@ -449,6 +562,7 @@ class PoseGraph:
         sigmas: np.ndarray | None,
         *,
         loop: bool,
+        information: np.ndarray | None = None,
     ) -> _Edge:
         kind = "loop" if loop else "odometry"
         kf_a, kf_b = int(kf_a), int(kf_b)
@@ -474,7 +588,22 @@ class PoseGraph:
                 raise OptimizeError(
                     f"{kind} {kf_a}->{kf_b}: sigmas must be {dim} positive numbers, got {sig}"
                 )
-        return _Edge(kf_a, kf_b, T, float(scale_ab), sig)
+        info = None
+        if information is not None:
+            info = np.asarray(information, dtype=np.float64)
+            if info.shape != (6, 6) or not np.all(np.isfinite(info)):
+                raise OptimizeError(
+                    f"{kind} {kf_a}->{kf_b}: information must be a finite 6×6 matrix, got {info.shape}"
+                )
+            info = 0.5 * (info + info.T)
+            if np.linalg.eigvalsh(info)[0] <= 0.0:
+                raise OptimizeError(f"{kind} {kf_a}->{kf_b}: information matrix is not positive definite")
+            if self._sim:
+                full = np.zeros((7, 7))
+                full[:6, :6] = info
+                full[6, 6] = 1.0 / sig[6] ** 2
+                info = full
+        return _Edge(kf_a, kf_b, T, float(scale_ab), sig, info)
 
     def _propagated(self) -> dict[int, tuple[np.ndarray, float]]:
         """Estimates of all keyframes: the last solution, newer keyframes reached by odometry from it
@@ -512,6 +641,18 @@ class PoseGraph:
 
     def _noise(self, sig: np.ndarray) -> gtsam.noiseModel.Base:
         return gtsam.noiseModel.Diagonal.Sigmas(sig)
+
+    def _edge_noise(self, e: _Edge) -> gtsam.noiseModel.Base:
+        if e.information is not None:
+            return gtsam.noiseModel.Gaussian.Information(e.information)
+        return self._noise(e.sigmas)
+
+    def _add_factor(self, factor: gtsam.NonlinearFactor, kfs: tuple[int, ...]) -> None:
+        idx = int(self._graph.size())
+        self._graph.add(factor)
+        self._factor_kfs.append(kfs)
+        for k in kfs:
+            self._factors_of.setdefault(k, []).append(idx)
 
     def _robust(self, base: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
         kernel = self._kernel()

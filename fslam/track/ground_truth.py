@@ -26,6 +26,12 @@ class GroundTruthConfig:
     drift_trans_m_per_frame: float = setting(0.0, "Random-walk translation drift σ per frame (m).")
     kf_trans_m: float = setting(0.25, "New keyframe after this much translation from the last one (m).")
     kf_rot_deg: float = setting(15.0, "New keyframe after this much rotation from the last one (degrees).")
+    exact_sigma_rot_rad: float = setting(
+        1e-6, "Odometry rotation sigma reported without drift (radians; the poses are exact)."
+    )
+    exact_sigma_trans_m: float = setting(
+        1e-6, "Odometry translation sigma reported without drift (metres; the poses are exact)."
+    )
 
     def __post_init__(self) -> None:
         for name in (
@@ -37,6 +43,8 @@ class GroundTruthConfig:
             check_range(f"track.{name}", getattr(self, name), lo=0.0)
         check_range("track.kf_trans_m", self.kf_trans_m, lo=0.0)
         check_range("track.kf_rot_deg", self.kf_rot_deg, lo=0.0)
+        check_range("track.ground_truth.exact_sigma_rot_rad", self.exact_sigma_rot_rad, lo=1e-12)
+        check_range("track.ground_truth.exact_sigma_trans_m", self.exact_sigma_trans_m, lo=1e-12)
 
 
 @dataclass(frozen=True)
@@ -48,12 +56,17 @@ class GroundTruthStep:
         kf_id: Reference keyframe that ``T_kf_cam`` is measured against.
         T_kf_cam: Pose in ``kf_id``'s camera frame; for a new keyframe, the odometry constraint.
         new_kf_id: Id of the keyframe this frame became, or -1.
+        information: For a new keyframe, the 6×6 information of ``T_kf_cam`` (tangent [rotation,
+            translation], right perturbation): the inverse of the drift variance accumulated since the
+            reference keyframe (per axis, σ² summed over the frames; each σ at least the configured
+            ``exact_sigma_*``, so exact ground truth reports a tight diagonal). None otherwise.
     """
 
     T_world_cam: np.ndarray
     kf_id: int
     T_kf_cam: np.ndarray
     new_kf_id: int
+    information: np.ndarray | None = None
 
     @property
     def is_keyframe(self) -> bool:
@@ -92,6 +105,8 @@ class GroundTruthBackbone:
         self._kf_odo: list[np.ndarray] = []
         self._kf_world: list[np.ndarray] = []
         self._corrected: list[bool] = []
+        self._var_rot = 0.0
+        self._var_trans = 0.0
 
     @property
     def exact(self) -> bool:
@@ -115,6 +130,13 @@ class GroundTruthBackbone:
             self._kf_world[k] = np.array(T, dtype=np.float64)
             self._corrected[k] = True
 
+    def _information(self) -> np.ndarray:
+        """Diagonal information of the odometry since the reference keyframe (see GroundTruthStep)."""
+        cfg = self.cfg
+        var_rot = max(self._var_rot, cfg.exact_sigma_rot_rad**2)
+        var_trans = max(self._var_trans, cfg.exact_sigma_trans_m**2)
+        return np.diag([1.0 / var_rot] * 3 + [1.0 / var_trans] * 3)
+
     def step(self, T_world_cam_gt: np.ndarray) -> GroundTruthStep:
         """Process the next frame's ground-truth pose."""
         cfg = self.cfg
@@ -127,6 +149,8 @@ class GroundTruthBackbone:
             st = cfg.drift_trans_m_per_frame + cfg.drift_trans_per_m * dist
             noise = self.rng.standard_normal(6)
             odo = self._odo @ delta @ _exp_se3(noise[:3] * sr, noise[3:] * st)
+            self._var_rot += sr * sr
+            self._var_trans += st * st
         self._prev_gt = np.array(T_world_cam_gt, dtype=np.float64)
         self._odo = odo
         if not self._kf_odo:
@@ -145,5 +169,7 @@ class GroundTruthBackbone:
             self._kf_odo.append(odo.copy())
             self._kf_world.append(world.copy())
             self._corrected.append(self._corrected[ref])
-            return GroundTruthStep(world, ref, rel, ref + 1)
+            info = self._information()
+            self._var_rot = self._var_trans = 0.0
+            return GroundTruthStep(world, ref, rel, ref + 1, info)
         return GroundTruthStep(world, ref, rel, -1)

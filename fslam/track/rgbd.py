@@ -45,7 +45,14 @@ from fslam.geom.features import (
     inlier_mask,
     refine_pose,
 )
-from fslam.geom.pnp import FeatureResidualModel, LinearBlock, PnpSolver, cross3
+from fslam.geom.pnp import (
+    FeatureResidualModel,
+    LinearBlock,
+    PnpSolver,
+    cross3,
+    feature_block,
+    pose_information,
+)
 from fslam.geom.se3 import inv_T, project_to_rotation, transform_points
 from fslam.msgs import CameraIntrinsics, KeyframeFeatures, TrackStatus, depth_confidence, pointmap_from_depth
 from fslam.track.errors import TrackError
@@ -189,6 +196,11 @@ class TrackResult:
         features: This frame's keyframe features when ``is_keyframe`` (else None).
         reloc: The relocalisation event, if one was attempted.
         note: Short reason for the decision.
+        information: 6×6 float64 information of ``T_kf_cam`` (tangent [rotation, translation], right
+            perturbation ``T_kf_cam · Exp(ε)``): the Gauss-Newton normal matrix ``JᵀWJ`` of the final
+            alignment (feature pixel + depth residuals over the inliers with their Huber weights, plus
+            the ICP block when the joint refinement was kept), see :func:`fslam.geom.pnp.pose_information`.
+            None when the frame is lost.
     """
 
     frame_index: int
@@ -211,6 +223,7 @@ class TrackResult:
     features: KeyframeFeatures | None
     reloc: RelocEvent | None
     note: str
+    information: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,6 +252,7 @@ class _Estimate:
     reproj_rmse_px: float
     icp_rmse_m: float
     n_icp_points: int
+    information: np.ndarray | None = None
 
 
 _FAILED = _Estimate(False, np.eye(4), 0, 0, 0.0, float("nan"), float("nan"), 0)
@@ -545,7 +559,7 @@ class RgbdTracker:
             frame_index, stamp_ns, status, base.kf_id, T_base_cam, T_world_cam, make_kf,
             new_kf.kf_id if new_kf else -1, len(uv), est.n_matches, est.n_inliers, est.match_frac,
             est.reproj_rmse_px, est.icp_rmse_m, est.n_icp_points, pointmap, conf,
-            new_kf.message if new_kf else None, reloc, note,
+            new_kf.message if new_kf else None, reloc, note, est.information,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ internals
@@ -674,7 +688,23 @@ class RgbdTracker:
         else:
             rmse = float("nan")
         frac = n_in / max(ref.n_depth, 1)
-        return _Estimate(True, T, len(m), n_in, frac, rmse, icp_rms, n_icp)
+        blocks = [
+            (
+                feature_block(
+                    T,
+                    ref.feats.points_cam[mi.idx_a],
+                    cur.keypoints_px[mi.idx_b],
+                    cur.depth_m[mi.idx_b],
+                    self.camera,
+                    p.model,
+                ),
+                p.model.huber_k,
+            )
+        ]
+        if n_icp and dense is not None:
+            blocks.append((self._icp_block(T, dense, depth_m)[0], cfg.huber_k))
+        info = pose_information(blocks)
+        return _Estimate(True, T, len(m), n_in, frac, rmse, icp_rms, n_icp, info)
 
     def _relocalise(self, cur: FeatureSet, depth_m: np.ndarray) -> tuple[RelocEvent, _Keyframe, _Estimate]:
         """Try keyframes one at a time (retrieval proposals, then the most recent); first success wins."""

@@ -156,6 +156,7 @@ class LoopStage(Stage):
                     reason,
                     detail,
                     tuple(sorted(streams[kf_b], key=_STREAM_ORDER.__getitem__)),
+                    v.information_ab,
                 )
             )
         out: dict[str, Any] = {

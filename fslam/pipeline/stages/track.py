@@ -141,6 +141,7 @@ class TrackStage(Stage):
             float(r.match_frac),
             r.reloc.accepted_kf_id if r.reloc is not None else -1,
             r.note,
+            r.information if r.is_keyframe else None,
         )
         out: dict[str, Any] = {
             "/track/result": result,
@@ -177,6 +178,7 @@ class TrackStage(Stage):
             1.0,
             -1,
             note,
+            s.information,
         )
         out: dict[str, Any] = {"/track/result": result}
         depth = frame.depth_m()
