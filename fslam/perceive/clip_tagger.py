@@ -52,9 +52,11 @@ __all__ = [
     "TAGS_MEDIA_TYPE",
     "ClipModel",
     "ClipTaggerConfig",
+    "clip_request",
     "scene_vocabulary",
     "select_tags",
     "tag_frame",
+    "tag_image",
 ]
 
 #: Where the stage mounts :class:`ClipTaggerConfig`; used in error messages.
@@ -142,10 +144,14 @@ class ClipModel:
         self._processor: Any = None
         self._text: Any = None
         self._device: Any = None
+        self._fingerprint: str | None = None
 
     def fingerprint(self) -> str:
-        """The weights folder's fingerprint (raises the missing-weights ConfigError)."""
-        return weights_fingerprint(weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path"))
+        """The weights folder's fingerprint, computed once (raises the missing-weights ConfigError)."""
+        if self._fingerprint is None:
+            folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
+            self._fingerprint = weights_fingerprint(folder)
+        return self._fingerprint
 
     def _load(self) -> None:
         folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
@@ -198,6 +204,35 @@ class ClipModel:
             return logits.softmax(dim=-1)[0].float().cpu().numpy()
 
 
+def clip_request(server: CallServer, model: ClipModel, rgb: np.ndarray) -> dict[str, Any]:
+    """The cassette request of one frame's tags (the identity comes through ``server``)."""
+    cfg = model.cfg
+    identity = resolve_identity(server, SERVICE, "clip", {"model_path": cfg.model_path}, model.fingerprint)
+    return {
+        "backend": "clip",
+        "image_sha256": hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest(),
+        "model": identity,
+        "vocabulary": list(model.vocabulary),
+        "prompt_template": cfg.prompt_template,
+        "top_k": cfg.top_k,
+        "min_score": cfg.min_score,
+    }
+
+
+def tag_image(model: ClipModel, rgb: np.ndarray) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """Tags and scores of one image, best first (runs the model).
+
+    Raises:
+        ExternalCallError: A torch failure, to be recorded.
+        ConfigError: The weights folder is missing (names ``perceive.clip.model_path``).
+    """
+    try:
+        scores = model.scores(rgb)
+    except RuntimeError as exc:
+        raise ExternalCallError(f"clip tagger: {exc}") from exc
+    return select_tags(model.vocabulary, scores, model.cfg.top_k, model.cfg.min_score)
+
+
 def tag_frame(
     server: CallServer, model: ClipModel, rgb: np.ndarray, *, frame: int = 0
 ) -> tuple[tuple[str, ...], tuple[float, ...]]:
@@ -208,28 +243,12 @@ def tag_frame(
         ConfigError: The call must run live and the weights folder is missing (names
             ``perceive.clip.model_path``).
     """
-    cfg = model.cfg
-    settings = {"model_path": cfg.model_path}
-    identity = resolve_identity(server, SERVICE, "clip", settings, model.fingerprint)
-    request = {
-        "backend": "clip",
-        "image_sha256": hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest(),
-        "model": identity,
-        "vocabulary": list(model.vocabulary),
-        "prompt_template": cfg.prompt_template,
-        "top_k": cfg.top_k,
-        "min_score": cfg.min_score,
-    }
 
     def live() -> tuple[bytes, str]:
-        try:
-            scores = model.scores(rgb)
-        except RuntimeError as exc:  # a torch failure is the call's recorded failure
-            raise ExternalCallError(f"clip tagger: {exc}") from exc
-        tags, kept = select_tags(model.vocabulary, scores, cfg.top_k, cfg.min_score)
+        tags, kept = tag_image(model, rgb)
         return canonical_json({"scores": list(kept), "tags": list(tags)}).encode(), TAGS_MEDIA_TYPE
 
-    resp = server.call(SERVICE, request, live)
+    resp = server.call(SERVICE, clip_request(server, model, rgb), live)
     if not resp.ok:
         raise PerceiveError(f"frame {frame}: the CLIP tagger failed: {resp.error}")
     try:

@@ -19,18 +19,15 @@ thresholds, NMS, post-filters and 2D relation rules, as for every segmenter. Two
 turned into the inclusive pixel box the rules use (``x1 - 1``, ``y1 - 1``, clipped to the image), and a
 query whose mask is empty at image size is dropped (there is nothing to lift).
 
-Every pass is one cassette call (service ``segmenter``) whose request holds the image hash, the prompt,
-the model identity (:mod:`~fslam.perceive.local_model`) and the settings; the rules are not part of it,
-so a replay with other ``perceive.rules`` reuses the recorded answers and needs no model, until it asks
-a prompt that was never asked live. ``transformers`` and ``torch`` are imported only when a model loads.
+A frame's segmentation is one cassette call (service ``segmenter``, made by the stage) whose request holds
+the image hash, the prompt structure, the model identity (:func:`model_identity`, itself obtained through
+the cassette so that a replay needs no weights), the settings and the rules; its answer is the
+DetectionSet. ``transformers`` and ``torch`` are imported only when a model loads.
 """
 
 from __future__ import annotations
 
-import base64
 import hashlib
-import json
-import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -39,7 +36,7 @@ import numpy as np
 
 from fslam.config import check_range, setting
 from fslam.errors import ConfigError
-from fslam.external import CallServer, ExternalCallError, canonical_json
+from fslam.external import CallServer, ExternalCallError
 from fslam.msgs.base import Role
 from fslam.perceive.errors import PerceiveError
 from fslam.perceive.local_model import (
@@ -54,23 +51,19 @@ from fslam.perceive.relations2d import Det2D, PromptSet, Rules2DConfig
 from fslam.perceive.two_stage import RawDetection, TwoStageResult, run_two_stage
 
 __all__ = [
-    "ANSWER_MEDIA_TYPE",
     "CONFIG_PREFIX",
     "SERVICE",
     "PromptAnswer",
     "Sam3Model",
     "Sam3SegmenterConfig",
-    "decode_answer",
-    "encode_answer",
-    "segment_frame",
+    "model_identity",
+    "segment_image",
 ]
 
 #: Where the stage mounts :class:`Sam3SegmenterConfig`; used in error messages.
 CONFIG_PREFIX = "perceive.sam3"
 #: Cassette service of every SAM3 call.
 SERVICE = "segmenter"
-#: Media type of one prompt's answer in the cassette.
-ANSWER_MEDIA_TYPE = "application/vnd.fslam.sam3-answer+json"
 _DTYPES = ("float32", "bfloat16", "float16")
 
 
@@ -125,36 +118,6 @@ class PromptAnswer:
     masks: np.ndarray
 
 
-def encode_answer(answer: PromptAnswer) -> bytes:
-    """Canonical JSON of an answer; the masks bit-packed, zlib-compressed and base64-encoded."""
-    n, h, w = answer.masks.shape
-    packed = np.packbits(answer.masks.astype(bool), axis=None).tobytes()
-    return canonical_json(
-        {
-            "boxes_xyxy": [[float(v) for v in b] for b in answer.boxes_xyxy.astype(np.float32)],
-            "count": int(n),
-            "height": int(h),
-            "masks_zlib_b64": base64.b64encode(zlib.compress(packed, 6)).decode("ascii"),
-            "scores": [float(s) for s in answer.scores.astype(np.float32)],
-            "width": int(w),
-        }
-    ).encode()
-
-
-def decode_answer(data: bytes) -> PromptAnswer:
-    """Inverse of :func:`encode_answer` (raises ``ValueError`` on anything else)."""
-    try:
-        d = json.loads(data.decode("utf-8"))
-        n, h, w = int(d["count"]), int(d["height"]), int(d["width"])
-        bits = np.frombuffer(zlib.decompress(base64.b64decode(d["masks_zlib_b64"])), dtype=np.uint8)
-        masks = np.unpackbits(bits, count=n * h * w).reshape(n, h, w).astype(bool)
-        scores = np.asarray(d["scores"], dtype=np.float32).reshape(n)
-        boxes = np.asarray(d["boxes_xyxy"], dtype=np.float32).reshape(n, 4)
-    except (ValueError, KeyError, TypeError, zlib.error) as exc:
-        raise ValueError(f"not a SAM3 answer: {exc}") from None
-    return PromptAnswer(scores, boxes, masks)
-
-
 class Sam3Model:
     """A SAM3 checkpoint answering one text prompt at a time on one image.
 
@@ -172,10 +135,14 @@ class Sam3Model:
         self._device: Any = None
         self._image_key: str | None = None
         self._vision: Any = None
+        self._fingerprint: str | None = None
 
     def fingerprint(self) -> str:
-        """The weights folder's fingerprint (raises the missing-weights ConfigError)."""
-        return weights_fingerprint(weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path"))
+        """The weights folder's fingerprint, computed once (raises the missing-weights ConfigError)."""
+        if self._fingerprint is None:
+            folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
+            self._fingerprint = weights_fingerprint(folder)
+        return self._fingerprint
 
     def _load(self) -> None:
         folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
@@ -267,21 +234,7 @@ def _inclusive_box(box: np.ndarray, width: int, height: int) -> tuple[float, flo
     return (x0, y0, x1, y1)
 
 
-def _request(
-    image_sha: str, shape: tuple[int, int], prompt: str, identity: str, cfg: Sam3SegmenterConfig
-) -> dict:
-    return {
-        "backend": "sam3",
-        "image_sha256": image_sha,
-        "image_hw": [int(shape[0]), int(shape[1])],
-        "model": identity,
-        "prompt": prompt,
-        "settings": cfg.settings(),
-    }
-
-
-def segment_frame(
-    server: CallServer,
+def segment_image(
     model: Sam3Model,
     rgb: np.ndarray,
     prompts: PromptSet,
@@ -290,11 +243,10 @@ def segment_frame(
     frame: int = 0,
     stamp_ns: int = 0,
 ) -> TwoStageResult:
-    """Segment one frame with SAM3 in the reference's two stages, every pass through ``server``'s cassette.
+    """Segment one image with SAM3 in the reference's two stages (one grounding pass per prompt).
 
     Args:
-        server: The stage's call server; answers each pass from the cassette or runs ``model``.
-        model: The SAM3 model (loaded only if a pass runs live).
+        model: The SAM3 model (loads on the first pass).
         rgb: H×W×3 uint8 image.
         prompts: The labels, roles and allowed parents the reasoning selected.
         rules: The 2D thresholds, NMS, relation rules and post-filters.
@@ -302,41 +254,18 @@ def segment_frame(
         stamp_ns: Source stamp (DetectionSet).
 
     Raises:
-        PerceiveError: A pass failed (the message names the frame and prompt) or its answer is malformed.
-        ConfigError: A pass must run live and the weights folder is missing (names
-            ``perceive.sam3.model_path``).
+        ConfigError: The weights folder is missing (names ``perceive.sam3.model_path``).
+        ExternalCallError: The model failed (a torch error such as out of memory), to be recorded.
     """
     height, width = int(rgb.shape[0]), int(rgb.shape[1])
-    image_sha = hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest()
-    settings = {"model_path": model.cfg.model_path, **model.cfg.settings()}
-    identity = resolve_identity(server, SERVICE, "sam3", settings, model.fingerprint)
 
     def detect(stage: int, asked: Sequence[tuple[str, Role]]) -> list[RawDetection]:
         raws: list[RawDetection] = []
         for label, role in asked:
-
-            def live(label: str = label) -> tuple[bytes, str]:
-                try:
-                    return encode_answer(model.answer(rgb, label)), ANSWER_MEDIA_TYPE
-                except (
-                    RuntimeError
-                ) as exc:  # a torch failure (out of memory …) is the call's recorded failure
-                    raise ExternalCallError(f"sam3: {exc}") from exc
-
-            resp = server.call(
-                SERVICE, _request(image_sha, (height, width), label, identity, model.cfg), live
-            )
-            if not resp.ok:
-                raise PerceiveError(f"frame {frame}: SAM3 failed on prompt {label!r}: {resp.error}")
             try:
-                ans = decode_answer(resp.response)
-            except ValueError as exc:
-                raise PerceiveError(f"frame {frame}: SAM3 answer to prompt {label!r}: {exc}") from None
-            if ans.masks.shape[1:] != (height, width):
-                raise PerceiveError(
-                    f"frame {frame}: SAM3 answer to prompt {label!r} has {ans.masks.shape[1:]} masks, "
-                    f"the image is {(height, width)}"
-                )
+                ans = model.answer(rgb, label)
+            except RuntimeError as exc:  # a torch failure (out of memory …) is the call's recorded failure
+                raise ExternalCallError(f"sam3, prompt {label!r}: {exc}") from exc
             for score, box, mask in zip(ans.scores, ans.boxes_xyxy, ans.masks, strict=True):
                 if not mask.any():
                     continue
@@ -347,3 +276,9 @@ def segment_frame(
     return run_two_stage(
         prompts, detect, width=width, height=height, rules=rules, frame=frame, stamp_ns=stamp_ns
     )
+
+
+def model_identity(server: CallServer, model: Sam3Model) -> str:
+    """The model's identity for cassette requests, through ``server`` (a replay needs no weights)."""
+    settings = {"model_path": model.cfg.model_path, **model.cfg.settings()}
+    return resolve_identity(server, SERVICE, "sam3", settings, model.fingerprint)

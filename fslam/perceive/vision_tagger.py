@@ -45,7 +45,9 @@ __all__ = [
     "VisionTaggerConfig",
     "VisionTags",
     "encode_png",
+    "keyed_request",
     "parse_tags_reply",
+    "tag_live",
     "vision_client",
     "vision_tag_frame",
     "vision_tags_request",
@@ -195,6 +197,28 @@ def parse_tags_reply(
     return VisionTags(tuple(order), tuple(best[lab] for lab in order), tuple(rejected))
 
 
+def keyed_request(cfg: VisionTaggerConfig, client: LlmClient, rgb: np.ndarray) -> dict[str, Any]:
+    """The cassette request of one frame: the chat body with the image as ``sha256:<hex>``."""
+    image_sha = hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest()
+    return vision_tags_request(cfg, client, f"sha256:{image_sha}", cfg.vocabulary())
+
+
+def tag_live(cfg: VisionTaggerConfig, client: LlmClient, rgb: np.ndarray) -> VisionTags:
+    """Ask the endpoint (the PNG data URL in the request) and check the reply strictly.
+
+    Raises:
+        ExternalCallError: The call failed or the reply is not the tags object (to be recorded).
+        ConfigError: No endpoint is configured.
+    """
+    vocabulary = cfg.vocabulary()
+    url = "data:image/png;base64," + base64.b64encode(encode_png(rgb)).decode("ascii")
+    reply = client.complete(vision_tags_request(cfg, client, url, vocabulary))
+    try:
+        return parse_tags_reply(reply.parsed, vocabulary, max_tags=cfg.max_tags, min_score=cfg.min_score)
+    except ValueError as exc:
+        raise ExternalCallError(f"vision tagger: the reply is not the tags object: {exc}") from None
+
+
 def vision_tag_frame(
     server: CallServer,
     client: LlmClient,
@@ -209,34 +233,14 @@ def vision_tag_frame(
         PerceiveError: The call failed (HTTP, or a reply that is not the tags object; names the frame).
         ConfigError: A live call is needed and no endpoint is configured.
     """
-    vocabulary = cfg.vocabulary()
-    png = encode_png(rgb)
-    image_sha = hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest()
-    keyed = vision_tags_request(cfg, client, f"sha256:{image_sha}", vocabulary)
     server.add_secret(client.secret())
 
     def live() -> tuple[bytes, str]:
-        wire = vision_tags_request(
-            cfg, client, "data:image/png;base64," + base64.b64encode(png).decode("ascii"), vocabulary
-        )
-        reply = client.complete(wire)
-        try:
-            tags = parse_tags_reply(reply.parsed, vocabulary, max_tags=cfg.max_tags, min_score=cfg.min_score)
-        except ValueError as exc:
-            raise ExternalCallError(f"vision tagger: the reply is not the tags object: {exc}") from None
-        return (
-            canonical_json(
-                {
-                    "content": reply.content,
-                    "rejected": list(tags.rejected),
-                    "scores": list(tags.scores),
-                    "tags": list(tags.tags),
-                }
-            ).encode(),
-            "application/json",
-        )
+        tags = tag_live(cfg, client, rgb)
+        body = {"rejected": list(tags.rejected), "scores": list(tags.scores), "tags": list(tags.tags)}
+        return canonical_json(body).encode(), "application/json"
 
-    resp = server.call(SERVICE, keyed, live)
+    resp = server.call(SERVICE, keyed_request(cfg, client, rgb), live)
     if not resp.ok:
         raise PerceiveError(f"frame {frame}: the vision tagger failed: {resp.error}")
     try:

@@ -7,6 +7,7 @@ DetectionSet, the cassette round trip without the weights, and the missing-weigh
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 from pathlib import Path
 
@@ -17,13 +18,7 @@ from fslam.errors import ConfigError
 from fslam.external import canonical_json
 from fslam.msgs import DetectionSet, Role, codec_for
 from fslam.perceive.relations2d import PromptSet, Rules2DConfig
-from fslam.perceive.sam3_segmenter import (
-    Sam3Model,
-    Sam3SegmenterConfig,
-    decode_answer,
-    encode_answer,
-    segment_frame,
-)
+from fslam.perceive.sam3_segmenter import Sam3Model, Sam3SegmenterConfig, model_identity, segment_image
 from fslam.pipeline import Cassette, CassetteMode, StageContext
 
 torch = pytest.importorskip("torch", reason="the SAM3 back end needs torch")
@@ -99,6 +94,27 @@ def _ctx(cassette: Cassette, frame: int = 0) -> StageContext:
     )
 
 
+def segment_frame(
+    ctx: StageContext, model: Sam3Model, rgb: np.ndarray, prompts: PromptSet, rules: Rules2DConfig, **kw: int
+) -> DetectionSet:
+    """As the perceive stage does it: the identity, then one segmenter call per frame."""
+    codec = codec_for(DetectionSet)
+    request = {
+        "backend": "sam3",
+        "image_sha256": hashlib.sha256(rgb.tobytes()).hexdigest(),
+        "prompts": [[label, role.value] for label, role in prompts.prompts],
+        "model": model_identity(ctx, model),
+        "settings": model.cfg.settings(),
+    }
+
+    def live() -> tuple[bytes, str]:
+        return codec.encode(segment_image(model, rgb, prompts, rules, **kw).detections), "x"
+
+    resp = ctx.call("segmenter", request, live)
+    assert resp.ok, resp.error
+    return codec.decode(resp.response)
+
+
 #: Thresholds that keep every query of a random model, so that the prompt flow can be seen.
 OPEN = Rules2DConfig(confidence_thr=0.0, score_thr_o=0.0, score_thr_c=0.0, score_thr_u=0.0)
 #: Thresholds that no detection passes.
@@ -137,18 +153,26 @@ def test_answer_follows_the_processor_formulas(weights: Path) -> None:
     thr = float(np.median(expected))
     kept = Sam3Model(Sam3SegmenterConfig(model_path=str(weights), confidence=thr)).answer(rgb, "drawer")
     np.testing.assert_allclose(kept.scores, expected[expected > thr], rtol=1e-5)
-    assert decode_answer(encode_answer(kept)).masks.tolist() == kept.masks.tolist()
+
+
+class _Asked(Sam3Model):
+    """The model, recording the prompts it is asked."""
+
+    def __init__(self, cfg: Sam3SegmenterConfig) -> None:
+        super().__init__(cfg)
+        self.asked: list[str] = []
+
+    def answer(self, rgb: np.ndarray, prompt: str):
+        self.asked.append(prompt)
+        return super().answer(rgb, prompt)
 
 
 def test_two_stage_prompt_flow_and_masks_into_the_detection_set(weights: Path) -> None:
     """Stage 2 asks the unit only when a trigger survived stage 1; kept masks are the model's masks."""
     rgb = _image()
-    model = Sam3Model(Sam3SegmenterConfig(model_path=str(weights), confidence=0.0))
-    cassette = Cassette(CassetteMode.RECORD)
-    res = segment_frame(_ctx(cassette), model, rgb, PROMPTS, OPEN, frame=3, stamp_ns=7)
-    asked = [e.request_json for e in cassette.take("perceive")]
-    prompts_asked = [p for p in ("cabinet", "drawer", "handle") if any(f'"prompt":"{p}"' in r for r in asked)]
-    assert prompts_asked == ["cabinet", "drawer", "handle"]
+    model = _Asked(Sam3SegmenterConfig(model_path=str(weights), confidence=0.0))
+    res = segment_image(model, rgb, PROMPTS, OPEN, frame=3, stamp_ns=7)
+    assert model.asked == ["cabinet", "drawer", "handle"]
     assert res.prompts_run == ("cabinet", "drawer", "handle")
     ds = res.detections
     assert (ds.frame, ds.stamp_ns, ds.image_width, ds.image_height) == (3, 7, 64, 48)
@@ -162,10 +186,9 @@ def test_two_stage_prompt_flow_and_masks_into_the_detection_set(weights: Path) -
         assert d.prompt_stage == (2 if d.label == "handle" else 1)
         assert d.role is {"cabinet": Role.O, "drawer": Role.C, "handle": Role.U}[d.label]
 
-    shut = Cassette(CassetteMode.RECORD)
-    res2 = segment_frame(_ctx(shut), model, rgb, PROMPTS, SHUT)
-    assert res2.prompts_run == ("cabinet", "drawer") and res2.detections.detections == ()
-    assert not any('"prompt":"handle"' in e.request_json for e in shut.take("perceive"))
+    model.asked.clear()
+    res2 = segment_image(model, rgb, PROMPTS, SHUT)
+    assert model.asked == ["cabinet", "drawer"] and res2.detections.detections == ()
 
 
 def test_record_then_replay_without_weights_is_identical(weights: Path, tmp_path: Path) -> None:
@@ -175,31 +198,28 @@ def test_record_then_replay_without_weights_is_identical(weights: Path, tmp_path
     codec = codec_for(DetectionSet)
     rgb = _image(1)
     rec = Cassette(CassetteMode.RECORD)
-    live = segment_frame(_ctx(rec), Sam3Model(cfg), rgb, PROMPTS, OPEN).detections
+    live = segment_frame(_ctx(rec), Sam3Model(cfg), rgb, PROMPTS, OPEN)
     entries = rec.take("perceive")
     requests = [e.request_json for e in entries]
-    assert all(str(folder) not in r or '"request":"identity"' in r for r in requests)
+    assert sum('"request":"identity"' in r for r in requests) == 1
     shutil.rmtree(folder)
     rep = Cassette(CassetteMode.REPLAY, entries)
-    again = segment_frame(_ctx(rep), Sam3Model(cfg), rgb, PROMPTS, OPEN).detections
-    assert codec.encode(again) == codec.encode(live)
-    # other rules reuse the recorded answers: no model, fewer detections, no miss
-    rep2 = Cassette(CassetteMode.REPLAY, entries)
-    assert segment_frame(_ctx(rep2), Sam3Model(cfg), rgb, PROMPTS, SHUT).detections.detections == ()
+    again = segment_frame(_ctx(rep), Sam3Model(cfg), rgb, PROMPTS, OPEN)
+    assert codec.encode(again) == codec.encode(live) and len(live.detections) > 0
 
 
 def test_model_identity_is_in_every_request_and_follows_the_weights(weights: Path, tmp_path: Path) -> None:
-    """Changing a weights file changes every request key (answers of other weights never mix)."""
-    other = shutil.copytree(weights, tmp_path / "other")
-    (other / "extra.bin").write_bytes(b"x")
+    """Changing a file of the weights folder (same path) changes the segmenter request's key."""
+    folder = shutil.copytree(weights, tmp_path / "w")
     keys = []
-    for folder in (weights, other):
+    for _ in range(2):
         c = Cassette(CassetteMode.RECORD)
         segment_frame(
             _ctx(c), Sam3Model(Sam3SegmenterConfig(model_path=str(folder))), _image(), PROMPTS, SHUT
         )
-        keys.append({e.key for e in c.take("perceive") if '"prompt":' in e.request_json})
-    assert keys[0] and not keys[0] & keys[1]
+        keys.append({e.key for e in c.take("perceive") if '"request":"identity"' not in e.request_json})
+        (folder / "extra.bin").write_bytes(b"x")
+    assert len(keys[0]) == 1 and not keys[0] & keys[1]
 
 
 @pytest.mark.parametrize("path", ["", "/nonexistent/sam3-weights"])
