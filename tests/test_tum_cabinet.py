@@ -13,6 +13,7 @@ import pytest
 from fslam.eval.log_eval import GraphReadout, log_predicted_graph
 from fslam.graph.model import EdgeStatus, EdgeType, FunctionalGraph
 from fslam.log import open_log
+from fslam.log.runinfo import BackendKind
 from fslam.msgs.base import Role
 from fslam.pipeline import load_recipe, record
 from fslam.sources.oracle import (
@@ -176,7 +177,15 @@ def test_pipeline_builds_cabinet_drawers_and_handles_with_the_right_parents(
         ],
         out=out,
     )
-    graph = log_predicted_graph(open_log(out), GraphReadout.OCU)
+    log = open_log(out)
+    perceive = next(s for s in log.run_info.stages if s.name == "perceive")
+    assert dict(perceive.backends) == {
+        "tagger": BackendKind.ORACLE,
+        "LLM": BackendKind.SIMULATED,
+        "segmenter": BackendKind.ORACLE,
+    }
+    assert log.run_info.source["functional_gt"]["nodes"] == 9
+    graph = log_predicted_graph(log, GraphReadout.OCU)
     assert graph is not None
     committed = [e for e in graph.edges if e.status is EdgeStatus.COMMITTED]
     cab_centre = np.asarray(gt.node("cabinet").center_m)

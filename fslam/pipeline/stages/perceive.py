@@ -69,6 +69,7 @@ class TaggerBackend(enum.StrEnum):
     """Open-vocabulary tagger."""
 
     SIMULATED = "simulated"
+    ORACLE = "oracle"  # the simulated tagger on /gt from hand-made ground truth of real frames
     FILES = "files"
     RAM_PLUS = "ram++"
 
@@ -84,6 +85,7 @@ class SegmenterBackend(enum.StrEnum):
     """Text-prompted segmenter."""
 
     SIMULATED = "simulated"
+    ORACLE = "oracle"  # the simulated segmenter's noise model on /gt from hand-made ground truth (source.functional_gt)
     FILES = "files"
     SAM3 = "sam3"
 
@@ -94,14 +96,16 @@ class PerceiveConfig:
 
     tagger: TaggerBackend = setting(
         TaggerBackend.SIMULATED,
-        "Tagger: simulated (needs /gt), files (the labels of perceive.files); ram++ is not implemented in this build.",
+        "Tagger: simulated (needs /gt), oracle (the same on source.functional_gt), files (the labels of "
+        "perceive.files); ram++ is not implemented in this build.",
     )
     llm_backend: LlmBackend = setting(
         LlmBackend.SIMULATED, "LLM: simulated (knowledge table, in-process) or http (perceive.llm.base_url)."
     )
     segmenter: SegmenterBackend = setting(
         SegmenterBackend.SIMULATED,
-        "Segmenter: simulated (needs /gt), files (perceive.files); sam3 is not implemented in this build.",
+        "Segmenter: simulated (needs /gt), oracle (the same on source.functional_gt), files (perceive.files); "
+        "sam3 is not implemented in this build.",
     )
     keyframes_only: bool = setting(
         False, "Perceive keyframes only, from the first frame; the paper perceives every frame."
@@ -387,6 +391,7 @@ def _sam3(env: BackendEnv) -> SegmenterAdapter:
 #: The tagger back ends (one row per :class:`TaggerBackend` member).
 TAGGERS: dict[TaggerBackend, BackendEntry] = {
     TaggerBackend.SIMULATED: BackendEntry(BackendKind.SIMULATED, _SimTagger, reads_gt=True),
+    TaggerBackend.ORACLE: BackendEntry(BackendKind.ORACLE, _SimTagger, reads_gt=True),
     TaggerBackend.FILES: BackendEntry(BackendKind.FILES, _FilesTagger),
     TaggerBackend.RAM_PLUS: BackendEntry(BackendKind.REAL, _ram_plus),
 }
@@ -394,6 +399,7 @@ TAGGERS: dict[TaggerBackend, BackendEntry] = {
 #: The segmenter back ends (one row per :class:`SegmenterBackend` member).
 SEGMENTERS: dict[SegmenterBackend, BackendEntry] = {
     SegmenterBackend.SIMULATED: BackendEntry(BackendKind.SIMULATED, _SimSegmenter, reads_gt=True),
+    SegmenterBackend.ORACLE: BackendEntry(BackendKind.ORACLE, _SimSegmenter, reads_gt=True),
     SegmenterBackend.FILES: BackendEntry(BackendKind.FILES, _FilesSegmenter),
     SegmenterBackend.SAM3: BackendEntry(BackendKind.REAL, _sam3),
 }
