@@ -35,7 +35,7 @@ from fslam.perceive.errors import PerceiveError
 from fslam.perceive.knowledge import canonical_label
 from fslam.perceive.labels import match_key, normalize_label
 from fslam.perceive.relations2d import Det2D, PromptSet, Rules2DConfig, mask_box
-from fslam.perceive.rle import RleError, decode_rle, rle_counts
+from fslam.perceive.rle import RleError, decode_rle, encode_rle, rle_counts
 from fslam.perceive.two_stage import RawDetection, run_two_stage
 
 __all__ = [
@@ -49,6 +49,7 @@ __all__ = [
     "file_tags",
     "label_matches",
     "segment_files",
+    "write_detections",
 ]
 
 #: The ``format`` value of a detections file (optional in the file; another value is refused).
@@ -414,3 +415,71 @@ def segment_files(
     return run_two_stage(
         prompts, detect, width=width, height=height, rules=rules, frame=frame, stamp_ns=stamp_ns
     ).detections
+
+
+def write_detections(
+    folder: str | Path,
+    frame: int,
+    detections: Sequence[tuple[str, float, np.ndarray]],
+    *,
+    stamp_ns: int = 0,
+    name: str = "{frame:06d}",
+    instance_map: bool = False,
+) -> Path:
+    """Write one frame's detections file, for converting a model's output (see docs/perceive-files.md).
+
+    Args:
+        folder: The folder (``perceive.files.path``); created if missing.
+        frame: Frame index.
+        detections: ``(label, score, H×W boolean mask)`` per detection.
+        stamp_ns: Source stamp, for a ``name`` that uses ``{stamp_ns}``.
+        name: ``perceive.files.name``.
+        instance_map: Write the masks as a 16-bit PNG instance map (ids 1, 2, … in order) instead of
+            COCO RLE; the masks must not overlap.
+
+    Returns:
+        The JSON file written.
+
+    Raises:
+        FilesError: Masks of different sizes, overlapping masks for an instance map, or more than
+            65535 of them.
+    """
+    root = Path(folder)
+    root.mkdir(parents=True, exist_ok=True)
+    stem = name.format(frame=frame, stamp_ns=stamp_ns)
+    path = root / f"{stem}.json"
+    masks = [np.asarray(m, dtype=bool) for _, _, m in detections]
+    shapes = {m.shape for m in masks}
+    if len(shapes) > 1:
+        raise FilesError(f"{path}: frame {frame}: the masks have different sizes {sorted(shapes)}")
+    doc: dict[str, Any] = {"format": FORMAT, "frame": frame}
+    if shapes:
+        doc["image_size"] = list(next(iter(shapes)))
+    if instance_map and masks:
+        import cv2
+
+        if len(masks) > 65535:
+            raise FilesError(f"{path}: frame {frame}: {len(masks)} masks do not fit a 16-bit instance map")
+        if (np.sum(masks, axis=0) > 1).any():
+            raise FilesError(
+                f"{path}: frame {frame}: overlapping masks cannot share an instance map; use RLE"
+            )
+        inst = np.zeros(masks[0].shape, np.uint16)
+        for i, m in enumerate(masks, start=1):
+            inst[m] = i
+        ok, png = cv2.imencode(".png", inst)
+        if not ok:
+            raise FilesError(f"{path}: frame {frame}: could not encode the instance map")
+        (root / f"{stem}.png").write_bytes(png.tobytes())
+        doc["instance_map"] = f"{stem}.png"
+        doc["detections"] = [
+            {"label": lab, "score": float(s), "instance": i}
+            for i, (lab, s, _) in enumerate(detections, start=1)
+        ]
+    else:
+        doc["detections"] = [
+            {"label": lab, "score": float(s), "rle": encode_rle(m)}
+            for (lab, s, _), m in zip(detections, masks, strict=True)
+        ]
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    return path

@@ -19,6 +19,7 @@ from fslam.perceive.files_segmenter import (
     file_tags,
     label_matches,
     segment_files,
+    write_detections,
 )
 from fslam.perceive.relations2d import PromptSet, Rules2DConfig
 from fslam.perceive.rle import RleError, decode_rle, encode_rle, rle_counts
@@ -300,3 +301,20 @@ def test_folder_and_name_are_checked(tmp_path: Path) -> None:
     files = _files(tmp_path, name="f_{stamp_ns}")
     assert files.read(0, 1500).path == tmp_path / "f_1500.json"
     assert files.load(0, 1500, width=W, height=H).detections == ()
+
+
+@pytest.mark.parametrize("instance_map", [False, True])
+def test_write_detections_reads_back(tmp_path: Path, instance_map: bool) -> None:
+    """write_detections (RLE or instance map) gives a file that loads to the same labels, scores and masks."""
+    rng = np.random.default_rng(5)
+    scene = [("cabinet", 0.9, _blob(rng, 5, 5, 40, 40)), ("drawer", 0.6, _blob(rng, 60, 10, 120, 50))]
+    path = write_detections(tmp_path, 2, scene, instance_map=instance_map)
+    assert path == tmp_path / "000002.json" and (tmp_path / "000002.png").exists() == instance_map
+    loaded = _files(tmp_path).load(2, 0, width=W, height=H)
+    assert [(d.label, d.score) for d in loaded.detections] == [(lab, s) for lab, s, _ in scene]
+    for d, (_, _, m) in zip(loaded.detections, scene, strict=True):
+        assert np.array_equal(d.mask, m)
+    overlapping = [("a", 0.9, _rect(0, 0, 10, 10)), ("b", 0.9, _rect(5, 5, 20, 20))]
+    if instance_map:
+        with pytest.raises(FilesError, match="overlapping masks"):
+            write_detections(tmp_path, 3, overlapping, instance_map=True)

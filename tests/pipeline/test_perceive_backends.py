@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pycocotools import mask as coco_mask
 
-from fslam.log.runinfo import BackendKind
+from fslam.log.runinfo import BackendKind, RunInfo, StageMode, StageRun
 from fslam.msgs import CameraIntrinsics, Frame, codec_for
 from fslam.msgs.perceive import DetectionSet, Tags
 from fslam.perceive.files_segmenter import FilesConfig
@@ -168,3 +168,26 @@ def test_declared_reads_and_back_end_kinds() -> None:
         ("segmenter", BackendKind.FILES),
     )
     assert set(TAGGERS) == set(TaggerBackend) and set(SEGMENTERS) == set(SegmenterBackend)
+
+
+def test_run_info_keeps_the_kinds_and_reads_older_logs() -> None:
+    """The stage record holds every back end's kind; one written before the kinds lists only simulated ones."""
+    backends = (("tagger", BackendKind.FILES), ("LLM", BackendKind.REAL), ("segmenter", BackendKind.ORACLE))
+    info = RunInfo("0", "record", "p", {}, 0, {}, (StageRun("perceive", StageMode.LIVE, backends),), {})
+    meta = info.to_metadata()
+    assert json.loads(meta["stages"]) == [
+        {
+            "name": "perceive",
+            "mode": "live",
+            "backends": [["tagger", "files"], ["LLM", "real"], ["segmenter", "oracle"]],
+        }
+    ]
+    back = RunInfo.from_metadata(meta, path="x").stages[0]
+    assert back.backends == backends and back.simulated == ()
+    old = {
+        **meta,
+        "stages": json.dumps([{"name": "perceive", "mode": "live", "simulated": ["tagger", "LLM"]}]),
+    }
+    legacy = RunInfo.from_metadata(old, path="x").stages[0]
+    assert legacy.backends == (("tagger", BackendKind.SIMULATED), ("LLM", BackendKind.SIMULATED))
+    assert legacy.simulated == ("tagger", "LLM")

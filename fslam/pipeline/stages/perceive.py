@@ -1,13 +1,16 @@
 """The perceive stage: open-vocabulary tags → LLM reasoning → text-prompted segmentation.
 
-Every external call goes through the cassette: the tagger (RAM++ or the simulated tagger), the LLM
-(any OpenAI-compatible endpoint, or the simulated knowledge-table responder reached in-process through
-the same HTTP client, so recorded exchanges look exactly like live ones), and the segmenter (SAM3 or
-the simulated segmenter, whose response already holds the 2D relation rules' output, as the reference's
-SAM3 runtime does). A replay from ``perceive`` therefore needs no models and no network.
+Every external call goes through the cassette: the tagger (RAM++, the labels of detection files, or
+the simulated tagger), the LLM (any OpenAI-compatible endpoint, or the simulated knowledge-table responder
+reached in-process through the same HTTP client, so recorded exchanges look exactly like live ones), and
+the segmenter (SAM3, detection files, or the simulated segmenter), whose response already holds the 2D
+relation rules' output, as the reference's SAM3 runtime does. A replay from ``perceive`` therefore needs
+no models and no network.
 
-The simulated back ends read the source's ground truth (``/gt/masks``, ``/gt/scene``) as a real model
-reads pixels; nothing after this stage ever sees ground truth.
+Each back end is one row of :data:`TAGGERS` or :data:`SEGMENTERS` (its kind for the run info, whether it
+reads ground truth, its factory). Only the simulated tagger and segmenter read the source's ground truth
+(``/gt/masks``, ``/gt/scene``), as a real model reads pixels; the stage reads those topics only when one
+of them is configured, and nothing after this stage ever sees ground truth.
 """
 
 from __future__ import annotations
