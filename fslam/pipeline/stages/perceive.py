@@ -39,10 +39,14 @@ from fslam.msgs import (
     codec_for,
 )
 from fslam.perceive import LlmClient, LlmConfig, LlmReasoner, SimLlmConfig, SimulatedLlm, context_caller
+from fslam.perceive.clip_tagger import ClipModel, ClipTaggerConfig, clip_request, tag_image
 from fslam.perceive.files_segmenter import DetectionFiles, FilesConfig, file_tags, segment_files
 from fslam.perceive.relations2d import PromptSet, Rules2DConfig
+from fslam.perceive.sam3_segmenter import Sam3Model, Sam3SegmenterConfig, segment_image
+from fslam.perceive.sam3_segmenter import model_identity as sam3_identity
 from fslam.perceive.sim_segmenter import SimSegmenter, SimSegmenterConfig
 from fslam.perceive.sim_tagger import SimTagger, SimTaggerConfig
+from fslam.perceive.vision_tagger import VisionTaggerConfig, keyed_request, tag_live, vision_client
 from fslam.pipeline.errors import PipelineError
 from fslam.pipeline.stage import Stage, StageContext, StageEnv, StageSpec
 
@@ -74,6 +78,8 @@ class TaggerBackend(enum.StrEnum):
     SIMULATED = "simulated"
     ORACLE = "oracle"  # the simulated tagger on /gt from hand-made ground truth of real frames
     FILES = "files"
+    CLIP = "clip"
+    VISION_LLM = "vision_llm"
     RAM_PLUS = "ram++"
 
 
@@ -100,15 +106,16 @@ class PerceiveConfig:
     tagger: TaggerBackend = setting(
         TaggerBackend.SIMULATED,
         "Tagger: simulated (needs /gt), oracle (the same on source.functional_gt), files (the labels of "
-        "perceive.files); ram++ is not implemented in this build.",
+        "perceive.files), clip (perceive.clip), vision_llm (perceive.vision_tagger); ram++ is not implemented "
+        "in this build.",
     )
     llm_backend: LlmBackend = setting(
         LlmBackend.SIMULATED, "LLM: simulated (knowledge table, in-process) or http (perceive.llm.base_url)."
     )
     segmenter: SegmenterBackend = setting(
         SegmenterBackend.SIMULATED,
-        "Segmenter: simulated (needs /gt), oracle (the same on source.functional_gt), files (perceive.files); "
-        "sam3 is not implemented in this build.",
+        "Segmenter: simulated (needs /gt), oracle (the same on source.functional_gt), files (perceive.files), "
+        "sam3 (perceive.sam3).",
     )
     keyframes_only: bool = setting(
         False, "Perceive keyframes only, from the first frame; the paper perceives every frame."
@@ -130,6 +137,9 @@ class PerceiveConfig:
     sim_tagger: SimTaggerConfig = field(default_factory=SimTaggerConfig)
     sim_segmenter: SimSegmenterConfig = field(default_factory=SimSegmenterConfig)
     files: FilesConfig = field(default_factory=FilesConfig)
+    sam3: Sam3SegmenterConfig = field(default_factory=Sam3SegmenterConfig)
+    clip: ClipTaggerConfig = field(default_factory=ClipTaggerConfig)
+    vision_tagger: VisionTaggerConfig = field(default_factory=VisionTaggerConfig)
 
     def __post_init__(self) -> None:
         check_range("perceive.sim_llm_model (length)", len(self.sim_llm_model), lo=1)
@@ -387,8 +397,60 @@ def _ram_plus(env: BackendEnv) -> TaggerAdapter:
     raise _not_implemented("perceive.tagger", TaggerBackend.RAM_PLUS.value)
 
 
-def _sam3(env: BackendEnv) -> SegmenterAdapter:
-    raise _not_implemented("perceive.segmenter", SegmenterBackend.SAM3.value)
+class _Sam3Segmenter:
+    """SAM3 (docs/perceive-models.md): the identity, image, prompts, settings and rules are the request."""
+
+    def __init__(self, env: BackendEnv) -> None:
+        self.model = Sam3Model(env.cfg.sam3)
+        self.rules = env.cfg.rules
+        self.cfg = {"sam3": env.cfg.sam3.settings(), "rules": config_to_dict(env.cfg.rules)}
+        if env.live:
+            self.model.fingerprint()  # a recording without weights fails before its first frame
+
+    def request(self, ctx: StageContext, frame: Frame, prompts: PromptSet) -> dict[str, Any]:
+        return {
+            "backend": "sam3",
+            "image_sha256": _sha(frame.rgb),
+            "model": sam3_identity(ctx, self.model),
+            **prompt_request(prompts),
+            "config": self.cfg,
+        }
+
+    def segment(self, ctx: StageContext, frame: Frame, prompts: PromptSet) -> DetectionSet:
+        return segment_image(
+            self.model, frame.rgb, prompts, self.rules, frame=ctx.frame, stamp_ns=ctx.stamp_ns
+        ).detections
+
+
+class _ClipTagger:
+    """The CLIP tagger over the scene vocabulary (docs/perceive-models.md)."""
+
+    def __init__(self, env: BackendEnv) -> None:
+        self.model = ClipModel(env.cfg.clip)
+        if env.live:
+            self.model.fingerprint()
+
+    def request(self, ctx: StageContext, frame: Frame) -> dict[str, Any]:
+        return clip_request(ctx, self.model, frame.rgb)
+
+    def tag(self, ctx: StageContext, frame: Frame) -> tuple[tuple[str, ...], tuple[float, ...]]:
+        return tag_image(self.model, frame.rgb)
+
+
+class _VisionTagger:
+    """A vision chat model through the OpenAI-compatible client (docs/perceive-models.md)."""
+
+    def __init__(self, env: BackendEnv) -> None:
+        self.cfg = env.cfg.vision_tagger
+        self.client = vision_client(self.cfg, env.cfg.llm)
+
+    def request(self, ctx: StageContext, frame: Frame) -> dict[str, Any]:
+        ctx.add_secret(self.client.secret())
+        return keyed_request(self.cfg, self.client, frame.rgb)
+
+    def tag(self, ctx: StageContext, frame: Frame) -> tuple[tuple[str, ...], tuple[float, ...]]:
+        tags = tag_live(self.cfg, self.client, frame.rgb)
+        return tags.tags, tags.scores
 
 
 #: The tagger back ends (one row per :class:`TaggerBackend` member).
@@ -396,6 +458,8 @@ TAGGERS: dict[TaggerBackend, BackendEntry] = {
     TaggerBackend.SIMULATED: BackendEntry(BackendKind.SIMULATED, _SimTagger, reads_gt=True),
     TaggerBackend.ORACLE: BackendEntry(BackendKind.ORACLE, _SimTagger, reads_gt=True),
     TaggerBackend.FILES: BackendEntry(BackendKind.FILES, _FilesTagger),
+    TaggerBackend.CLIP: BackendEntry(BackendKind.REAL, _ClipTagger),
+    TaggerBackend.VISION_LLM: BackendEntry(BackendKind.REAL, _VisionTagger),
     TaggerBackend.RAM_PLUS: BackendEntry(BackendKind.REAL, _ram_plus),
 }
 
@@ -404,7 +468,7 @@ SEGMENTERS: dict[SegmenterBackend, BackendEntry] = {
     SegmenterBackend.SIMULATED: BackendEntry(BackendKind.SIMULATED, _SimSegmenter, reads_gt=True),
     SegmenterBackend.ORACLE: BackendEntry(BackendKind.ORACLE, _SimSegmenter, reads_gt=True),
     SegmenterBackend.FILES: BackendEntry(BackendKind.FILES, _FilesSegmenter),
-    SegmenterBackend.SAM3: BackendEntry(BackendKind.REAL, _sam3),
+    SegmenterBackend.SAM3: BackendEntry(BackendKind.REAL, _Sam3Segmenter),
 }
 
 #: The kind of each LLM back end (the simulated one answers from the knowledge table).
