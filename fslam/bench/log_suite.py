@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from fslam import __version__, msgs
-from fslam.bench.suites import write_results
+from fslam.bench.suites import BenchError, write_results
 from fslam.log import Compression, ImageFormat, LogConfig, LogWriter, RunInfo, StageMode, StageRun, open_log
 from fslam.log.reader import LogFile
 from fslam.sources.builtin import BuiltinConfig, BuiltinSource
@@ -59,7 +59,7 @@ MAP_REPLAY_TOPICS = ("/source/frame", "/track/result", "/perceive/frame_result",
 
 #: Channel groups of the per-frame byte breakdown (``log_bytes``); other channels are ``small``.
 BYTE_GROUPS: dict[str, tuple[str, ...]] = {
-    "images": ("/sensor/rgb", "/sensor/depth"),
+    "images": ("/sensor/rgb", "/sensor/depth", "/sensor/noise"),
     "gt_masks": ("/gt/masks",),
     "detection_masks": ("/perceive/detections", "/perceive/cassette"),
     "track_bulk": ("/track/pointmap", "/track/features"),
@@ -547,6 +547,7 @@ def log_bytes(path: Path) -> dict[str, Any]:
         "file_mb": size / 1e6,
         "file_mb_per_frame": size / n / 1e6,
         "attachments_mb": attached / 1e6,
+        "frames_mb_per_frame": (size - attached) / n / 1e6,
         "groups": {
             g: {
                 "payload_kb_per_frame": payload.get(g, 0) / n / 1e3,
@@ -635,8 +636,22 @@ def _overhead(
     }
 
 
-def run(out_dir: Path, *, quick: bool = False, say: Callable[[str], None] = lambda _s: None) -> Path:
-    """Run the suite and write ``README.md`` and ``results.json`` into ``out_dir``."""
+PARTS = ("all", "bytes")
+
+
+def run(
+    out_dir: Path, *, quick: bool = False, say: Callable[[str], None] = lambda _s: None, part: str = "all"
+) -> Path:
+    """Run the suite and write ``README.md`` and ``results.json`` into ``out_dir``.
+
+    ``part``: ``all``, or ``bytes`` (only the kitchen recording's bytes per frame; the other sections
+    are kept from the ``results.json`` already in ``out_dir``, with the environment they were
+    measured in under ``config.kept_from``).
+    """
+    if part not in PARTS:
+        raise BenchError(f"bench log: part {part!r} is not one of {', '.join(PARTS)}")
+    if part == "bytes":
+        return _run_bytes(out_dir, quick=quick, say=say)
     n = 30 if quick else 150
     frames = _frames(n)
     results: dict[str, Any] = {"frames": n, "resolution": [640, 480], "write": [], "small_read": {}}
@@ -719,7 +734,29 @@ def run(out_dir: Path, *, quick: bool = False, say: Callable[[str], None] = lamb
     return write_results(out_dir, "log", results, _markdown(results), config=config)
 
 
+def _run_bytes(out_dir: Path, *, quick: bool, say: Callable[[str], None]) -> Path:
+    previous: dict[str, Any] = {}
+    path = out_dir / "results.json"
+    if path.is_file():
+        try:
+            previous = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise BenchError(f"{path}: cannot keep its sections ({exc})") from None
+    results = {k: v for k, v in previous.get("results", {}).items() if k != "kitchen_bytes"}
+    kitchen_frames = 10 if quick else 100
+    with tempfile.TemporaryDirectory() as tmpd:
+        results["kitchen_bytes"] = _kitchen_bytes(Path(tmpd), kitchen_frames)
+    kb = results["kitchen_bytes"]
+    say(f"kitchen log ({kb['frames']} frames): {kb['file_mb_per_frame']:.3f} MB/frame")
+    config = {**previous.get("config", {}), "part": "bytes", "quick": quick, "kitchen_frames": kitchen_frames}
+    if previous.get("environment"):
+        config["kept_from"] = previous["environment"]
+    return write_results(out_dir, "log", results, _markdown(results), config=config)
+
+
 def _markdown(r: dict[str, Any]) -> str:
+    if "write" not in r:
+        return _bytes_markdown(r)
     lines = [
         f"Workload: {r['frames']} frames of 640×480 RGB (built-in source) + uint16 depth + "
         "the stage messages of a full pipeline per frame.",
@@ -785,6 +822,11 @@ def _markdown(r: dict[str, Any]) -> str:
             f"{m['decoded_msgs_per_s']:,.0f} |",
             "",
         ]
+    return "\n".join(lines) + "\n" + _bytes_markdown(r)
+
+
+def _bytes_markdown(r: dict[str, Any]) -> str:
+    lines: list[str] = []
     kb = r.get("kitchen_bytes")
     if kb:
         lines += [
@@ -792,7 +834,8 @@ def _markdown(r: dict[str, Any]) -> str:
             "",
             f"`synthetic-kitchen` (640×480), {kb['frames']} frames, default settings: "
             f"**{kb['file_mb_per_frame']:.3f} MB per frame** ({kb['file_mb']:.1f} MB, of which "
-            f"{kb['attachments_mb']:.1f} MB attachments written once per run). Per channel group: the "
+            f"{kb['attachments_mb']:.1f} MB attachments written once per run; without them "
+            f"{kb.get('frames_mb_per_frame', kb['file_mb_per_frame']):.3f} MB per frame). Per channel group: the "
             "message bytes before chunk compression, and the group's messages compressed on their own "
             "(zstd, writer level, bulk-chunk-sized runs), an attribution of the file's bytes.",
             "",

@@ -28,7 +28,8 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from fslam import msgs
 from fslam.geom.quat import quat_xyzw_from_R
 from fslam.log.errors import IncompleteMessageError, LogError
-from fslam.msgs import CameraIntrinsics, Frame
+from fslam.msgs import CameraIntrinsics, Frame, MessageError, NoiseRecipe, SensorNoise
+from fslam.msgs.noise import encode_noise, rebuild_noisy
 from fslam.msgs.sensor import EncodedImage, ImageEncoding
 
 __all__ = [
@@ -74,6 +75,11 @@ class ImageFormat(enum.StrEnum):
 
 #: ``fslam.image_format`` / ``fslam.depth_format`` of a channel that stores the source's own image files.
 SOURCE_FILES = "source"
+#: ``fslam.image_format`` / ``fslam.depth_format`` of a channel that stores synthetic frames' noise-free
+#: images, whose noise is on ``/sensor/noise`` (:mod:`fslam.msgs.noise`).
+NOISE_FREE = "noise-free"
+#: Schema version of the ``/sensor`` channels in the other forms (v2 added the noise-free form).
+_FRAME_V1 = 1
 
 
 @dataclass(frozen=True)
@@ -224,6 +230,13 @@ class FrameCodec:
     16-bit PNG for depth), which is lossless with respect to the source; a frame without its file is
     stored as a lossless PNG of its pixels there. Either way the pixels are decoded by
     :class:`fslam.msgs.sensor.EncodedImage`, the decoder the sources use.
+
+    With ``noise`` (the first frame carries a :class:`fslam.msgs.NoiseRecipe`: a synthetic source),
+    ``/sensor/rgb`` holds the noise-free image as a lossless WebP, ``/sensor/depth`` the noise-free
+    depth as a 16-bit PNG (0 where the sensor has no depth), and ``/sensor/noise`` the
+    :class:`fslam.msgs.SensorNoise` that rebuilds the noisy pixels bit for bit (checked by SHA-256).
+    A later frame without a recipe is stored there exactly (its pixels as the "noise-free" image, an
+    empty residual).
     """
 
     def __init__(
@@ -235,6 +248,7 @@ class FrameCodec:
         stage: str = "source",
         rgb_files: bool = False,
         depth_files: bool = False,
+        noise: bool = False,
     ) -> None:
         if topic != "/sensor":
             raise LogError(f"the frame codec writes under /sensor, not {topic!r}")
@@ -244,14 +258,16 @@ class FrameCodec:
         self.image_format = image_format
         self.rgb_files = rgb_files
         self.depth_files = depth_files
+        self.noise = noise
         self._stage = stage
         self._gt_codec = msgs.codec_for(GtPose)
+        self._noise_codec = msgs.codec_for(SensorNoise)
         self._gt_view = _PoseView("/gt/T_world_cam", "world", "camera_gt", stage)
 
     def _meta(self, part: str, **extra: str) -> dict[str, str]:
         meta = {
             META_TOPIC: self.topic,
-            META_VERSION: str(msgs.schema_version(Frame)),
+            META_VERSION: str(msgs.schema_version(Frame) if self.noise else _FRAME_V1),
             META_ROLE: "primary",
             META_PART: part,
             "fslam.stage": self._stage,
@@ -260,21 +276,31 @@ class FrameCodec:
         return meta
 
     def channels(self) -> list[ChannelDef]:
-        image_cls = CompressedImage if self.rgb_files or self.image_format is ImageFormat.PNG else RawImage
-        depth_cls = CompressedImage if self.depth_files else RawImage
+        compressed = self.rgb_files or self.noise or self.image_format is ImageFormat.PNG
+        image_cls = CompressedImage if compressed else RawImage
+        depth_cls = CompressedImage if self.depth_files or self.noise else RawImage
         depth_meta = {"fslam.depth_units_per_m": json.dumps(self.depth_units_per_m)}
-        if self.depth_files:
-            depth_meta["fslam.depth_format"] = SOURCE_FILES
+        if self.depth_files or self.noise:
+            depth_meta["fslam.depth_format"] = NOISE_FREE if self.noise else SOURCE_FILES
+        image_format = (
+            NOISE_FREE if self.noise else SOURCE_FILES if self.rgb_files else self.image_format.value
+        )
+        noise = [
+            ChannelDef(
+                "/sensor/noise",
+                msgs.schema_name(SensorNoise),
+                self._noise_codec.schema_data(),
+                Lane.BULK,
+                self._meta("noise"),
+            )
+        ]
         return [
             ChannelDef(
                 "/sensor/rgb",
                 image_cls.DESCRIPTOR.full_name,
                 build_file_descriptor_set(image_cls).SerializeToString(),
                 Lane.BULK,
-                self._meta(
-                    "rgb",
-                    **{"fslam.image_format": SOURCE_FILES if self.rgb_files else self.image_format.value},
-                ),
+                self._meta("rgb", **{"fslam.image_format": image_format}),
             ),
             ChannelDef(
                 "/sensor/depth",
@@ -283,6 +309,7 @@ class FrameCodec:
                 Lane.BULK,
                 self._meta("depth", **depth_meta),
             ),
+            *(noise if self.noise else []),
             ChannelDef(
                 "/sensor/camera_info",
                 "foxglove.CameraCalibration",
@@ -301,7 +328,8 @@ class FrameCodec:
         ]
 
     def primary_topics(self) -> list[str]:
-        return ["/sensor/rgb", "/sensor/depth", "/sensor/camera_info", "/gt/pose"]
+        noise = ["/sensor/noise"] if self.noise else []
+        return ["/sensor/rgb", "/sensor/depth", *noise, "/sensor/camera_info", "/gt/pose"]
 
     def encode(self, msg: Frame) -> list[tuple[str, bytes]]:
         rgb = msg.rgb
@@ -309,7 +337,13 @@ class FrameCodec:
             raise LogError(f"frame {msg.frame}: rgb must be H×W×3 uint8, got {rgb.dtype} {rgb.shape}")
         h, w = rgb.shape[:2]
         out: list[tuple[str, bytes]] = []
-        if self.rgb_files and msg.rgb_file is not None:
+        img: CompressedImage | RawImage
+        noise: NoiseRecipe | None = None
+        if self.noise:
+            noise = msg.noise if msg.noise is not None else NoiseRecipe.exact(rgb, msg.depth)
+            fmt, data = _lossless_rgb(noise.rgb_clean, msg.frame)
+            img = CompressedImage(frame_id="camera", format=fmt, data=data)
+        elif self.rgb_files and msg.rgb_file is not None:
             img = CompressedImage(frame_id="camera", format=msg.rgb_file.format.value, data=msg.rgb_file.data)
         elif self.rgb_files or self.image_format is ImageFormat.PNG:
             ok, png = cv2.imencode(
@@ -334,7 +368,13 @@ class FrameCodec:
                     f"{self.depth_units_per_m} units/m"
                 )
             dimg: CompressedImage | RawImage
-            if self.depth_files:
+            if noise is not None:
+                if noise.depth_clean is None:
+                    raise LogError(f"frame {msg.frame}: the frame has depth but its noise recipe has none")
+                dimg = CompressedImage(
+                    frame_id="camera", format="png", data=_png16(noise.depth_clean, msg.frame)
+                )
+            elif self.depth_files:
                 dimg = CompressedImage(frame_id="camera", format="png", data=_depth_png(msg))
             else:
                 dimg = RawImage(
@@ -347,6 +387,12 @@ class FrameCodec:
                 )
             _stamp(dimg.timestamp, msg.stamp_ns)
             out.append(("/sensor/depth", dimg.SerializeToString(deterministic=True)))
+        if noise is not None:
+            try:
+                sn = encode_noise(msg.frame, msg.stamp_ns, rgb, msg.depth, noise, self.depth_units_per_m)
+            except MessageError as exc:
+                raise LogError(f"/sensor/noise: {exc}") from None
+            out.append(("/sensor/noise", self._noise_codec.encode(sn)))
         cam = msg.camera
         cal = CameraCalibration(
             frame_id="camera", width=cam.width, height=cam.height, distortion_model="plumb_bob"
@@ -367,6 +413,8 @@ class FrameCodec:
         if "/sensor/rgb" not in parts or "/sensor/camera_info" not in parts:
             missing = [t for t in ("/sensor/rgb", "/sensor/camera_info") if t not in parts]
             raise IncompleteMessageError(f"frame {frame}: missing {', '.join(missing)}")
+        if self.noise:
+            return self._decode_noise_free(parts, frame, stamp_ns)
         raw = parts["/sensor/rgb"]
         rgb_file = None
         if self.rgb_files or self.image_format is ImageFormat.PNG:
@@ -392,20 +440,70 @@ class FrameCodec:
             if dimg.encoding != "16UC1":
                 raise LogError(f"frame {frame}: /sensor/depth encoding {dimg.encoding!r}, expected 16UC1")
             depth = np.frombuffer(dimg.data, dtype="<u2").reshape(dimg.height, dimg.width).astype(np.uint16)
+        camera, gt = self._camera_and_gt(parts)
+        return Frame(frame, stamp_ns, rgb, depth, self.depth_units_per_m, camera, gt, rgb_file, depth_file)
+
+    def _camera_and_gt(self, parts: Mapping[str, bytes]) -> tuple[CameraIntrinsics, np.ndarray | None]:
         cal = CameraCalibration.FromString(parts["/sensor/camera_info"])
         camera = CameraIntrinsics(int(cal.width), int(cal.height), cal.K[0], cal.K[4], cal.K[2], cal.K[5])
         gt = None
         if "/gt/pose" in parts:
             gt = self._gt_codec.decode(parts["/gt/pose"]).T_world_cam
-        return Frame(frame, stamp_ns, rgb, depth, self.depth_units_per_m, camera, gt, rgb_file, depth_file)
+        return camera, gt
+
+    def _decode_noise_free(self, parts: Mapping[str, bytes], frame: int, stamp_ns: int) -> Frame:
+        """A frame stored as noise-free images plus ``/sensor/noise``: the noisy pixels, bit for bit."""
+        if "/sensor/noise" not in parts:
+            raise IncompleteMessageError(f"frame {frame}: missing /sensor/noise")
+        encoded = _encoded(CompressedImage.FromString(parts["/sensor/rgb"]), frame, "/sensor/rgb")
+        rgb_clean = encoded.decode_rgb()
+        if rgb_clean is None:
+            raise LogError(f"frame {frame}: /sensor/rgb holds an undecodable {encoded.format.value!r} image")
+        depth_clean = None
+        if "/sensor/depth" in parts:
+            depth_file = _encoded(CompressedImage.FromString(parts["/sensor/depth"]), frame, "/sensor/depth")
+            depth_clean = depth_file.decode_depth()
+            if depth_clean is None or depth_clean.ndim != 2 or depth_clean.dtype != np.uint16:
+                raise LogError(f"frame {frame}: /sensor/depth holds no single-channel 16-bit PNG")
+        where = f"frame {frame}: /sensor/rgb, /sensor/depth and /sensor/noise"
+        try:
+            sn: SensorNoise = self._noise_codec.decode(parts["/sensor/noise"])
+            rgb, depth, recipe = rebuild_noisy(sn, rgb_clean, depth_clean, self.depth_units_per_m, where)
+        except MessageError as exc:
+            raise LogError(str(exc)) from None
+        camera, gt = self._camera_and_gt(parts)
+        return Frame(frame, stamp_ns, rgb, depth, self.depth_units_per_m, camera, gt, noise=recipe)
 
 
 def _encoded(img: CompressedImage, frame: int, topic: str) -> EncodedImage:
     try:
         encoding = ImageEncoding(img.format)
     except ValueError:
-        raise LogError(f"frame {frame}: {topic} holds a {img.format!r} image, expected png or jpeg") from None
+        raise LogError(
+            f"frame {frame}: {topic} holds a {img.format!r} image, expected png, jpeg or webp"
+        ) from None
     return EncodedImage(encoding, img.data)
+
+
+def _lossless_rgb(rgb: np.ndarray, frame: int) -> tuple[str, bytes]:
+    """A lossless WebP of an RGB image (checked by decoding it), else a PNG: ``(format, bytes)``."""
+    bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
+    ok, webp = cv2.imencode(".webp", bgr, [cv2.IMWRITE_WEBP_QUALITY, 101])  # quality > 100: lossless
+    if ok and np.array_equal(EncodedImage(ImageEncoding.WEBP, webp.tobytes()).decode_rgb(), rgb):
+        return ImageEncoding.WEBP.value, webp.tobytes()
+    ok, png = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 6])
+    if not ok:
+        raise LogError(f"frame {frame}: PNG encoding failed")
+    return ImageEncoding.PNG.value, png.tobytes()
+
+
+def _png16(depth: np.ndarray, frame: int) -> bytes:
+    ok, png = cv2.imencode(
+        ".png", np.ascontiguousarray(depth, dtype=np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    )
+    if not ok:
+        raise LogError(f"frame {frame}: depth PNG encoding failed")
+    return png.tobytes()
 
 
 def _depth_png(msg: Frame) -> bytes:
@@ -428,6 +526,7 @@ def codec_for_topic(
     image_format: ImageFormat = ImageFormat.PNG,
     rgb_files: bool = False,
     depth_files: bool = False,
+    noise: bool = False,
 ) -> Codec:
     """The codec for a logical topic.
 
@@ -441,6 +540,7 @@ def codec_for_topic(
         image_format: RGB storage of frames without their source file (writing).
         rgb_files: Store the frames' source image files on ``/sensor/rgb`` (writing; see :class:`FrameCodec`).
         depth_files: Likewise for ``/sensor/depth``.
+        noise: Store frames as noise-free images plus ``/sensor/noise`` (writing; see :class:`FrameCodec`).
     """
     if message_type is Frame:
         if channel_metadata is not None:
@@ -448,7 +548,11 @@ def codec_for_topic(
             depth_meta = channel_metadata.get("/sensor/depth", {})
             stored = rgb_meta.get("fslam.image_format", image_format.value)
             rgb_files = stored == SOURCE_FILES
-            image_format = ImageFormat.PNG if rgb_files else ImageFormat(stored)
+            noise = stored == NOISE_FREE
+            try:
+                image_format = ImageFormat.PNG if rgb_files or noise else ImageFormat(stored)
+            except ValueError:
+                raise LogError(f"/sensor/rgb: unknown fslam.image_format {stored!r}") from None
             depth_files = depth_meta.get("fslam.depth_format") == SOURCE_FILES
             if "fslam.depth_units_per_m" in depth_meta:
                 depth_units_per_m = float(json.loads(depth_meta["fslam.depth_units_per_m"]))
@@ -459,5 +563,6 @@ def codec_for_topic(
             stage=stage,
             rgb_files=rgb_files,
             depth_files=depth_files,
+            noise=noise,
         )
     return ProtoCodec(topic, message_type, stage=stage)

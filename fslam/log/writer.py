@@ -447,6 +447,7 @@ class LogWriter:
                 # the first frame decides: a dataset source's frames carry their image files
                 rgb_files=isinstance(msg, Frame) and msg.rgb_file is not None,
                 depth_files=isinstance(msg, Frame) and msg.depth_file is not None,
+                noise=isinstance(msg, Frame) and msg.noise is not None,  # a synthetic source's frames
             )
             for ch in codec.channels():
                 self._channel_ids[ch.topic] = self._file.register(ch)

@@ -58,6 +58,7 @@ from fslam.msgs.mapper import (
     SnapshotEdge,
     SnapshotNode,
 )
+from fslam.msgs.noise import GeneratorState, NoiseRecipe, SensorNoise
 from fslam.msgs.optimize import LoopGateDecision, LoopGateSet, PoseUpdate
 from fslam.msgs.perceive import (
     Detection,
@@ -107,6 +108,7 @@ __all__ = [
     "Frame",
     "FrameResult",
     "FrameTick",
+    "GeneratorState",
     "GeomSource",
     "GraphSnapshot",
     "GraphletMatch",
@@ -129,6 +131,7 @@ __all__ = [
     "NodeEvent",
     "NodeEventKind",
     "NodeObservation",
+    "NoiseRecipe",
     "ObservationSet",
     "OcuChain",
     "PointMap",
@@ -142,6 +145,7 @@ __all__ = [
     "RemotePosteriorSet",
     "RemotePosteriorUpdate",
     "Role",
+    "SensorNoise",
     "SignatureEdge",
     "SnapshotEdge",
     "SnapshotNode",

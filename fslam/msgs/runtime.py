@@ -24,6 +24,10 @@ class CassetteEntry(Value):
         response: Response bytes.
         media_type: Media type of ``response``.
         error: Error text when the call failed (the failure is replayed too), else empty.
+        response_ref: In a log, the logical topic whose message of the same frame is the response
+            (encoded), when the stage output it as is (the segmenter's ``/perceive/detections``);
+            ``response`` is then empty, so the log holds it once. Empty otherwise (and in v1 records).
+        response_sha256: SHA-256 hex of the referenced response bytes (checked when it is resolved).
     """
 
     service: str
@@ -33,9 +37,11 @@ class CassetteEntry(Value):
     response: bytes
     media_type: str
     error: str
+    response_ref: str = ""
+    response_sha256: str = ""
 
 
-@message(version=1)
+@message(version=2)  # v2: entries may reference a stage output instead of holding the response
 @dataclass(frozen=True, eq=False)
 class CassetteRecord(Value):
     """The external calls a stage made for one frame (on ``/<stage>/cassette``)."""

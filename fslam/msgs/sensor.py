@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fslam.msgs.base import CameraIntrinsics, Value, message
+from fslam.msgs.noise import NoiseRecipe
 
 __all__ = ["EncodedImage", "Frame", "GroundTruthMasks", "GroundTruthScene", "ImageEncoding"]
 
@@ -17,6 +18,7 @@ class ImageEncoding(enum.StrEnum):
 
     PNG = "png"
     JPEG = "jpeg"
+    WEBP = "webp"  # lossless WebP: the noise-free images of synthetic frames (fslam.msgs.noise)
 
 
 _MAGIC = ((b"\x89PNG\r\n\x1a\n", ImageEncoding.PNG), (b"\xff\xd8\xff", ImageEncoding.JPEG))
@@ -24,7 +26,7 @@ _MAGIC = ((b"\x89PNG\r\n\x1a\n", ImageEncoding.PNG), (b"\xff\xd8\xff", ImageEnco
 
 @dataclass(frozen=True, eq=False)
 class EncodedImage:
-    """The bytes of a PNG or JPEG image file, as a dataset source read them.
+    """The bytes of a PNG or JPEG image file, as a dataset source read them (or a lossless WebP fslam wrote).
 
     A source attaches them to a :class:`Frame` only when the frame's pixels are exactly the decoded
     file (no undistortion, rotation or resize), so the log can store the file instead of the pixels and
@@ -71,7 +73,7 @@ class EncodedImage:
             return None
 
 
-@message(version=1)
+@message(version=2)  # v2: the noise-free form of synthetic frames (/sensor/noise); other forms stay v1
 @dataclass(frozen=True, eq=False)
 class Frame(Value):
     """One sensor frame as a source yields it.
@@ -89,6 +91,9 @@ class Frame(Value):
         rgb_file: The image file ``rgb`` was decoded from, when ``rgb`` is exactly that file's pixels
             (dataset sources); the log then stores the file (``foxglove.CompressedImage``).
         depth_file: Likewise for ``depth`` (a 16-bit PNG).
+        noise: For a synthetic frame, its noise-free images and the state of the generator that drew its
+            sensor noise (:mod:`fslam.msgs.noise`); the log then stores those instead of the noisy
+            pixels, which decode bit for bit.
     """
 
     frame: int
@@ -100,6 +105,7 @@ class Frame(Value):
     T_world_cam_gt: np.ndarray | None
     rgb_file: EncodedImage | None = None
     depth_file: EncodedImage | None = None
+    noise: NoiseRecipe | None = None
 
     def depth_m(self) -> np.ndarray | None:
         """Depth in metres as float32 (0 where invalid)."""

@@ -11,16 +11,24 @@ identical requests are told apart by an occurrence index and replay in recorded 
 
 Failures of live calls are stored too (``error``), so a replay sees the same failure. Secrets are
 scrubbed from everything stored.
+
+A response that the stage also outputs as is (the segmenter's detections, with their masks, on
+``/perceive/detections``) is stored once: :meth:`Cassette.take` replaces it in the cassette record by a
+reference to that output (``response_ref``, ``response_sha256``), and :meth:`Cassette.load` resolves
+the reference from the output the log holds for the same frame, checking the hash.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
+import hashlib
 from collections import defaultdict, deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from fslam import msgs
 from fslam.config import setting
 from fslam.external import REDACTED, CassetteResponse, canonical_json, request_key
 from fslam.msgs import CassetteEntry
@@ -37,6 +45,10 @@ __all__ = [
     "canonical_json",
     "request_key",
 ]
+
+
+#: Media type prefix of a response that is an fslam protobuf message (``…; schema=fslam.DetectionSet``).
+PROTOBUF_MEDIA = "application/x-protobuf; schema="
 
 
 class CassetteMode(enum.StrEnum):
@@ -95,9 +107,23 @@ class Cassette:
         self._secrets = {s for s in secrets if s}
         self._pending: dict[str, list[CassetteEntry]] = defaultdict(list)
 
-    def load(self, frame: int, entries: Iterable[CassetteEntry]) -> None:
-        """Add the entries the log recorded at ``frame`` (a streaming replay loads them ahead of use)."""
+    def load(
+        self, frame: int, entries: Iterable[CassetteEntry], referents: Mapping[str, Any] | None = None
+    ) -> None:
+        """Add the entries the log recorded at ``frame`` (a streaming replay loads them ahead of use).
+
+        Args:
+            frame: The frame the entries were recorded at.
+            entries: Its cassette entries.
+            referents: The log's messages of that frame by logical topic; an entry that references a
+                stage output (``response_ref``) gets its response from there.
+
+        Raises:
+            PipelineError: A referenced message is missing or does not match the entry's hash.
+        """
         for e in entries:
+            if e.response_ref:
+                e = resolve_reference(e, frame, referents or {})
             self._recorded.setdefault(e.key, {})[e.occurrence] = e
             self._loaded.append((frame, e.key, e.occurrence))
 
@@ -173,6 +199,11 @@ class Cassette:
         if held is not None and not held:
             del self._recorded[key]
         if self.mode is not CassetteMode.RECORD and recorded is not None:
+            if recorded.response_ref:
+                raise PipelineError(
+                    f"stage '{stage}', frame {frame}: the cassette entry for {service} key {key} refers to "
+                    f"{recorded.response_ref}, which was not resolved (load the entry with its frame's messages)"
+                )
             entry = recorded
         elif self.mode is CassetteMode.REPLAY:
             why = self._miss_reason(key, occurrence, frame)
@@ -202,6 +233,50 @@ class Cassette:
         self._pending[stage].append(entry)
         return CassetteResponse(entry.response, entry.media_type, entry.error)
 
-    def take(self, stage: str) -> tuple[CassetteEntry, ...]:
-        """The entries a stage used since the last call (for its ``/<stage>/cassette`` record)."""
-        return tuple(self._pending.pop(stage, ()))
+    def take(self, stage: str, outputs: Mapping[str, Any] | None = None) -> tuple[CassetteEntry, ...]:
+        """The entries a stage used since the last call (for its ``/<stage>/cassette`` record).
+
+        With ``outputs`` (the stage's output messages of the frame, by logical topic), an entry whose
+        response is one of them, encoded (media type ``application/x-protobuf; schema=<its schema>``),
+        references that output instead of holding the bytes a second time.
+        """
+        entries = tuple(self._pending.pop(stage, ()))
+        if not outputs:
+            return entries
+        return tuple(reference_outputs(e, outputs) for e in entries)
+
+
+def reference_outputs(entry: CassetteEntry, outputs: Mapping[str, Any]) -> CassetteEntry:
+    """``entry`` with its response replaced by a reference to the output message it equals, if any."""
+    if entry.error or not entry.response or not entry.media_type.startswith(PROTOBUF_MEDIA):
+        return entry
+    schema = entry.media_type[len(PROTOBUF_MEDIA) :]
+    for topic, msg in outputs.items():
+        if msgs.schema_name(type(msg)) != schema:
+            continue
+        if msgs.codec_for(type(msg)).encode(msg) == entry.response:
+            digest = hashlib.sha256(entry.response).hexdigest()
+            return dataclasses.replace(entry, response=b"", response_ref=topic, response_sha256=digest)
+    return entry
+
+
+def resolve_reference(entry: CassetteEntry, frame: int, referents: Mapping[str, Any]) -> CassetteEntry:
+    """``entry`` with the response its ``response_ref`` names, taken from ``referents`` (that frame's messages).
+
+    Raises:
+        PipelineError: The referenced message is missing, or its bytes do not match ``response_sha256``.
+    """
+    ref = entry.response_ref
+    # the entry and the output it references were written by the same stage (its /<stage>/cassette)
+    where = f"/{_stage_of(ref)}/cassette, frame {frame}: the {entry.service} entry {entry.key[:16]}… refers to {ref}"
+    msg = referents.get(ref)
+    if msg is None:
+        raise PipelineError(f"{where}, which the log does not hold at that frame (damaged or missing)")
+    data = msgs.codec_for(type(msg)).encode(msg)
+    if hashlib.sha256(data).hexdigest() != entry.response_sha256:
+        raise PipelineError(f"{where}, but that message does not match the entry's SHA-256 (damaged log)")
+    return dataclasses.replace(entry, response=data, response_ref="", response_sha256="")
+
+
+def _stage_of(topic: str) -> str:
+    return topic.strip("/").split("/", 1)[0]

@@ -267,7 +267,7 @@ class _Engine:
                 if at <= frame:
                     raise StageError(f"{where}: {topic} applies at frame {at}, which is not in the future")
                 self.pending.setdefault(at, {})[topic] = msg
-        entries = self.cassette.take(spec.name)
+        entries = self.cassette.take(spec.name, out)  # a response the stage outputs as is is stored once
         if entries:
             rec = msgs.CassetteRecord(frame, stamp_ns, spec.name, entries)
             writer.write(f"/{spec.name}/cassette", rec, stage=spec.name)
@@ -538,7 +538,13 @@ def replay(
     )
     found: list[DamagedChunk] = []
     on_damaged = found.append if skip_damaged else None
-    tape = _CassetteTape(parent, [f"/{s.name}/cassette" for s in rerun], found if skip_damaged else None)
+    with_tape = [s for s in rerun if f"/{s.name}/cassette" in parent.logical_topics()]
+    tape = _CassetteTape(
+        parent,
+        [f"/{s.name}/cassette" for s in rerun],
+        found if skip_damaged else None,
+        referents=[t for s in with_tape for t in s.outputs],
+    )
     cassette = Cassette(mode, secrets=_secrets_of(cfg), census=tape.census)
     tape.cassette = cassette
     read_topics = {FRAME_TOPIC}
@@ -676,13 +682,21 @@ class _CassetteTape:
     ``--skip-damaged`` list) before the frames it covers are stepped.
     """
 
-    def __init__(self, parent: Log, topics: Sequence[str], found: list[DamagedChunk] | None) -> None:
+    def __init__(
+        self,
+        parent: Log,
+        topics: Sequence[str],
+        found: list[DamagedChunk] | None,
+        referents: Sequence[str] = (),
+    ) -> None:
         self.parent = parent
         self.topics = list(topics)
         self.damage: list[DamagedChunk] = []
         self.cassette: Cassette | None = None
         self._found = found
-        self._bundles = parent.iter_frames(self.topics, on_damaged=self._seen if found is not None else None)
+        # the outputs cassette entries may reference (Cassette.load resolves them from the same frame)
+        read = [*self.topics, *(t for t in referents if t not in self.topics)]
+        self._bundles = parent.iter_frames(read, on_damaged=self._seen if found is not None else None)
         self._next: FrameBundle | None = None
         self._done = False
 
@@ -710,7 +724,7 @@ class _CassetteTape:
             for topic in self.topics:
                 rec = bundle.messages.get(topic)
                 if rec is not None:
-                    cassette.load(bundle.frame, rec.entries)
+                    cassette.load(bundle.frame, rec.entries, bundle.messages)
 
     def census(self, key: str) -> dict[int, int]:
         """``{occurrence: frame}`` of every entry of ``key`` in the log (a full streaming pass; for misses)."""

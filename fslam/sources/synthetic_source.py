@@ -13,7 +13,7 @@ import numpy as np
 
 from fslam.config import setting
 from fslam.errors import ConfigError
-from fslam.msgs import Frame, GroundTruthMasks, GroundTruthScene
+from fslam.msgs import Frame, GeneratorState, GroundTruthMasks, GroundTruthScene, NoiseRecipe
 from fslam.sources.synthetic import (
     PRESETS,
     RenderConfig,
@@ -24,6 +24,7 @@ from fslam.sources.synthetic import (
     export_fungraph,
     preset,
 )
+from fslam.sources.synthetic.render import RenderedFrame
 from fslam.sources.synthetic.scene import SCENE_SCHEMA
 
 __all__ = ["SyntheticSource", "SyntheticSourceConfig", "expand_preset"]
@@ -44,6 +45,11 @@ class SyntheticSourceConfig:
     seed: int = setting(0, "Seed of the world: scene, trajectory and per-frame sensor noise.")
     attach_fungraph: bool = setting(True, "Attach the ground truth in the FunGraph3D / OpenFunGraph format.")
     point_spacing_m: float = setting(0.02, "Spacing of the attached ground-truth scene point cloud (metres).")
+    noise_free_images: bool = setting(
+        True,
+        "Log the noise-free images plus the noise generator's state (decoded bit for bit, ~4x smaller); "
+        "false = the noisy pixels, as log.image_format says.",
+    )
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -118,9 +124,26 @@ class SyntheticSource:
             f = self.seq.frame(i)
             img = f.image
             depth = np.clip(np.round(img.depth_m * DEPTH_UNITS_PER_M), 0, 65535).astype(np.uint16)
-            frame = Frame(i, f.stamp_ns, img.rgb, depth, DEPTH_UNITS_PER_M, cam, f.T_world_cam)
+            noise = self._noise_recipe(img, depth) if self.cfg.noise_free_images else None
+            frame = Frame(i, f.stamp_ns, img.rgb, depth, DEPTH_UNITS_PER_M, cam, f.T_world_cam, noise=noise)
             masks = GroundTruthMasks(i, f.stamp_ns, img.instance.astype(np.int32), img.role.astype(np.uint8))
             extras: dict[str, Any] = {"/gt/masks": masks}
             if i == 0:
                 extras["/gt/scene"] = GroundTruthScene(0, f.stamp_ns, schema, scene_json)
             yield frame, extras
+
+    def _noise_recipe(self, img: RenderedFrame, depth: np.ndarray) -> NoiseRecipe | None:
+        """The frame's noise-free images and noise generator state (the log stores them instead of the noise)."""
+        if img.rgb_clean is None or img.noise_state is None:
+            return None
+        r = self.seq.renderer.cfg
+        # the noise-free depth in the sensor's units where the sensor reported depth (its dropout kept)
+        gt = np.clip(np.round(img.depth_gt_m * DEPTH_UNITS_PER_M), 0, 65535).astype(np.uint16)
+        depth_clean = np.where(depth > 0, gt, np.uint16(0))
+        return NoiseRecipe(
+            img.rgb_clean,
+            depth_clean,
+            GeneratorState.from_numpy(img.noise_state),
+            r.rgb_noise_std,
+            r.depth_noise_coeff,
+        )

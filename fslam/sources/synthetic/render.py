@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -116,6 +117,10 @@ class RenderedFrame:
         instance: H×W int32 node id per pixel (0 = walls, floor, ceiling or nothing).
         role: H×W uint8 role code (:data:`ROLE_CODES`; 0 = background).
         semantic: H×W int32 label index (:func:`~fslam.sources.synthetic.vocab.label_index`; 0 = background).
+        rgb_clean: H×W×3 uint8, the noise-free image rounded to 8 bits (``rgb`` before the sensor noise).
+        noise_state: ``rng.bit_generator.state`` before the noise draws: the RGB noise
+            (``standard_normal((H, W, 3), float32)``, when ``rgb_noise_std > 0``), then the depth noise
+            (``standard_normal((H, W), float32)``, when ``depth_noise_coeff > 0``), then the dropout draws.
     """
 
     rgb: np.ndarray
@@ -124,6 +129,8 @@ class RenderedFrame:
     instance: np.ndarray
     role: np.ndarray
     semantic: np.ndarray
+    rgb_clean: np.ndarray | None = None
+    noise_state: dict[str, Any] | None = None
 
 
 def _clip_near(poly: np.ndarray, near: float) -> np.ndarray:
@@ -342,6 +349,8 @@ class Renderer:
             rgb = self._motion_blur(rgb, zz, T, np.asarray(T_world_cam_prev, dtype=np.float64))
         if cfg.blur_sigma_px > 0:
             rgb = cv2.GaussianBlur(rgb, (0, 0), cfg.blur_sigma_px)
+        rgb_clean = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+        noise_state = rng.bit_generator.state
         if cfg.rgb_noise_std > 0:
             rgb = rgb + rng.standard_normal(rgb.shape, dtype=f32) * f32(cfg.rgb_noise_std)
         rgb8 = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
@@ -353,6 +362,8 @@ class Renderer:
             instance=self._face_node[f],
             role=self._face_role[f],
             semantic=self._face_label[f],
+            rgb_clean=rgb_clean,
+            noise_state=noise_state,
         )
 
     def _sensor_depth(
