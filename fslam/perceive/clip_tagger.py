@@ -155,7 +155,7 @@ class ClipModel:
 
     def _load(self) -> None:
         folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
-        transformers = import_optional("transformers", "pip install 'transformers>=5'", "perceive.tagger")
+        transformers = import_optional("transformers", "pip install 'fslam[models]'", "perceive.tagger")
         import torch
 
         self._device = torch_device(self.cfg.device, f"{CONFIG_PREFIX}.device")

@@ -146,7 +146,7 @@ class Sam3Model:
 
     def _load(self) -> None:
         folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
-        transformers = import_optional("transformers", "pip install 'transformers>=5'", "perceive.segmenter")
+        transformers = import_optional("transformers", "pip install 'fslam[models]'", "perceive.segmenter")
         import torch
 
         self._device = torch_device(self.cfg.device, f"{CONFIG_PREFIX}.device")

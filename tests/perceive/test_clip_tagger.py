@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,26 @@ torch = pytest.importorskip("torch", reason="the CLIP tagger needs torch")
 transformers = pytest.importorskip("transformers", reason="the CLIP tagger needs transformers")
 
 TEMPLATE = "a photo of a {label}."
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread() -> Iterator[None]:
+    """Tiny models run ~15x faster on one torch thread than on a busy shared CPU; restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+_BUILT: dict[Path, Path] = {}
+
+
+def tiny_clip(factory: pytest.TempPathFactory) -> Path:
+    """The tiny CLIP checkpoint of this test session, built once (other test modules share it)."""
+    base = factory.getbasetemp()
+    if base not in _BUILT:
+        _BUILT[base] = _tiny_clip(factory.mktemp("clip"))
+    return _BUILT[base]
 
 
 def _tiny_clip(folder: Path) -> Path:
@@ -56,7 +77,7 @@ def _tiny_clip(folder: Path) -> Path:
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny CLIP checkpoint folder (config, safetensors, tokenizer, image processor)."""
-    return _tiny_clip(tmp_path_factory.mktemp("clip"))
+    return tiny_clip(tmp_path_factory)
 
 
 def _image(seed: int = 0) -> np.ndarray:

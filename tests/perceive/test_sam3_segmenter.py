@@ -1,6 +1,6 @@
 """The SAM3 back end on a tiny randomly initialised transformers SAM3 saved to a temporary folder.
 
-The model is real (``transformers.Sam3Model``, 64×48 frames, a 56-pixel input); its weights are random,
+The model is real (``transformers.Sam3Model``, 64×48 frames, a 28-pixel input); its weights are random,
 so the tests check the plumbing: the processor formulas, the two-stage prompt flow, masks into the
 DetectionSet, the cassette round trip without the weights, and the missing-weights error.
 """
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,26 @@ transformers = pytest.importorskip("transformers", reason="the SAM3 back end nee
 WORDS = ("[PAD]", "[UNK]", "[EOS]", "cabinet", "drawer", "handle", "door", "knob", "sink")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread() -> Iterator[None]:
+    """Tiny models run ~15x faster on one torch thread than on a busy shared CPU; restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+_BUILT: dict[Path, Path] = {}
+
+
+def tiny_sam3(factory: pytest.TempPathFactory) -> Path:
+    """The tiny SAM3 checkpoint of this test session, built once (other test modules share it)."""
+    base = factory.getbasetemp()
+    if base not in _BUILT:
+        _BUILT[base] = _tiny_sam3(factory.mktemp("sam3"))
+    return _BUILT[base]
+
+
 def _tiny_sam3(folder: Path) -> Path:
     from tokenizers import Tokenizer, models, pre_tokenizers
 
@@ -41,15 +62,15 @@ def _tiny_sam3(folder: Path) -> Path:
             "backbone_config": {
                 "model_type": "sam3_vit_model",
                 **small,
-                "num_hidden_layers": 2,
-                "image_size": 56,
+                "num_hidden_layers": 1,
+                "image_size": 28,
                 "patch_size": 14,
                 "window_size": 2,
-                "global_attn_indexes": [1],
-                "pretrain_image_size": 56,
+                "global_attn_indexes": [0],
+                "pretrain_image_size": 28,
             },
             "fpn_hidden_size": 32,
-            "backbone_feature_sizes": [[16, 16], [8, 8], [4, 4]],
+            "backbone_feature_sizes": [[8, 8], [4, 4], [2, 2]],
         },
         text_config={
             **small,
@@ -75,7 +96,7 @@ def _tiny_sam3(folder: Path) -> Path:
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny SAM3 checkpoint folder (config, safetensors, tokenizer)."""
-    return _tiny_sam3(tmp_path_factory.mktemp("sam3"))
+    return tiny_sam3(tmp_path_factory)
 
 
 def _image(seed: int = 0) -> np.ndarray:
@@ -126,6 +147,8 @@ PROMPTS = PromptSet(
     c_to_allowed_parents={"drawer": frozenset({"cabinet"})},
     scene_type="kitchen",
 )
+#: No prompts: a frame's call without any model pass (for the tests of keys alone).
+NONE = PromptSet(prompts=())
 
 
 def test_answer_follows_the_processor_formulas(weights: Path) -> None:
@@ -139,7 +162,7 @@ def test_answer_follows_the_processor_formulas(weights: Path) -> None:
     text = tok(["drawer"], padding="max_length", max_length=32, return_tensors="pt")
     pixels = torch.nn.functional.interpolate(
         torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255.0,
-        size=(56, 56),
+        size=(28, 28),
         mode="bilinear",
         antialias=True,
     )
@@ -214,9 +237,7 @@ def test_model_identity_is_in_every_request_and_follows_the_weights(weights: Pat
     keys = []
     for _ in range(2):
         c = Cassette(CassetteMode.RECORD)
-        segment_frame(
-            _ctx(c), Sam3Model(Sam3SegmenterConfig(model_path=str(folder))), _image(), PROMPTS, SHUT
-        )
+        segment_frame(_ctx(c), Sam3Model(Sam3SegmenterConfig(model_path=str(folder))), _image(), NONE, SHUT)
         keys.append({e.key for e in c.take("perceive") if '"request":"identity"' not in e.request_json})
         (folder / "extra.bin").write_bytes(b"x")
     assert len(keys[0]) == 1 and not keys[0] & keys[1]
@@ -237,10 +258,10 @@ def test_a_replay_miss_names_the_prompt_service(weights: Path) -> None:
 
     rec = Cassette(CassetteMode.RECORD)
     model = Sam3Model(Sam3SegmenterConfig(model_path=str(weights)))
-    segment_frame(_ctx(rec), model, _image(0), PROMPTS, SHUT)
+    segment_frame(_ctx(rec), model, _image(0), NONE, SHUT)
     rep = Cassette(CassetteMode.REPLAY, rec.take("perceive"))
     with pytest.raises(CassetteMissError, match="segmenter"):
-        segment_frame(_ctx(rep), model, _image(5), PROMPTS, SHUT)
+        segment_frame(_ctx(rep), model, _image(5), NONE, SHUT)
 
 
 def test_config_checks_name_their_keys() -> None:
@@ -252,3 +273,28 @@ def test_config_checks_name_their_keys() -> None:
     with pytest.raises(ConfigError, match=r"perceive\.sam3\.confidence"):
         Sam3SegmenterConfig(confidence=1.5)
     assert canonical_json(Sam3SegmenterConfig().settings())
+
+
+def test_cuda_runs_where_there_is_one_else_names_the_key(weights: Path) -> None:
+    """device = cuda: on a machine without CUDA a one-line error naming perceive.sam3.device; with CUDA
+    the answer matches the CPU's."""
+    cfg = Sam3SegmenterConfig(model_path=str(weights), device="cuda", confidence=0.0)
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match=r"perceive\.sam3\.device"):
+            Sam3Model(cfg).answer(_image(), "drawer")
+        return
+    on_gpu = Sam3Model(cfg).answer(_image(), "drawer")
+    on_cpu = Sam3Model(Sam3SegmenterConfig(model_path=str(weights), confidence=0.0)).answer(
+        _image(), "drawer"
+    )
+    np.testing.assert_allclose(on_gpu.scores, on_cpu.scores, atol=1e-3)
+
+
+def test_a_missing_package_names_what_to_install() -> None:
+    """An optional dependency that does not import: one line naming the package, the key and the extra."""
+    from fslam.perceive.local_model import import_optional
+
+    with pytest.raises(
+        ConfigError, match=r"'perceive\.segmenter' needs the Python package 'no_such_mod'.*fslam\[models\]"
+    ):
+        import_optional("no_such_mod", "pip install 'fslam[models]'", "perceive.segmenter")

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import torch
 
 from fslam.errors import ConfigError
 from fslam.log.runinfo import BackendKind
@@ -21,19 +22,28 @@ from fslam.perceive.sam3_segmenter import Sam3SegmenterConfig
 from fslam.pipeline import Cassette, CassetteMode, StageContext
 from fslam.pipeline.stage import StageEnv
 from fslam.pipeline.stages.perceive import PERCEIVE, PerceiveConfig, SegmenterBackend, TaggerBackend
-
-pytest.importorskip("transformers", reason="the model back ends need transformers")
-from tests.perceive.test_clip_tagger import _tiny_clip
-from tests.perceive.test_sam3_segmenter import _tiny_sam3
+from tests.perceive.test_clip_tagger import tiny_clip
+from tests.perceive.test_sam3_segmenter import tiny_sam3
 
 H, W = 48, 64
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread() -> Iterator[None]:
+    """Tiny models run ~15x faster on one torch thread than on a busy shared CPU; restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 CAM = CameraIntrinsics(W, H, 60.0, 60.0, W / 2, H / 2)
 
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """Tiny SAM3 and CLIP checkpoint folders."""
-    return _tiny_sam3(tmp_path_factory.mktemp("sam3")), _tiny_clip(tmp_path_factory.mktemp("clip"))
+    return tiny_sam3(tmp_path_factory), tiny_clip(tmp_path_factory)
 
 
 def _cfg(sam3: Path, clip: Path) -> PerceiveConfig:
