@@ -9,6 +9,7 @@ function over the explicit :class:`~fslam.map.state.MapState`; the decisions lan
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -74,7 +75,8 @@ def frame_observations(obs: ObservationSet, T_world_cam: np.ndarray) -> list[Fra
             lo, hi = pts.min(axis=0), pts.max(axis=0)
         else:
             lo = hi = c.copy()
-        out.append(FrameObs(o, pts, c, lo, hi, float(np.linalg.norm(hi - lo))))
+        ext = hi - lo
+        out.append(FrameObs(o, pts, c, lo, hi, math.sqrt(float(ext.dot(ext)))))  # np.linalg.norm's arithmetic
     return out
 
 
@@ -154,14 +156,15 @@ class Mapper:
         if observations is not None and not skip:
             if observations.frame != frame:
                 raise MapError(f"map, frame {frame}: /lift/observations carries frame {observations.frame}")
+            T_world_cam = self._T_world_cam(track)
             fin = FrameInput(
                 frame,
                 stamp_ns,
                 track.kf_id,
                 track.new_kf_id if track.is_keyframe else -1,
-                self._T_world_cam(track),
+                T_world_cam,
                 observations.camera,
-                frame_observations(observations, self._T_world_cam(track)),
+                frame_observations(observations, T_world_cam),
                 observations.evidence,
                 observations.chains,
                 observations.remote,

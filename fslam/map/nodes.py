@@ -49,6 +49,16 @@ def geom_maturity(source: GeomSource) -> float:
     return _MATURITY[source]
 
 
+def _count_key(kv: tuple[str, float]) -> tuple[float, str]:
+    return (-kv[1], kv[0])
+
+
+def _ranked2(counts: dict[str, float]) -> list[tuple[str, float]]:
+    """``sorted(counts.items(), key=_count_key)`` of a two-entry histogram, with sorted's one comparison."""
+    a, b = counts.items()
+    return [b, a] if _count_key(b) < _count_key(a) else [a, b]
+
+
 def transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4×4 transform to N×3 points (float64)."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -248,18 +258,25 @@ class NodeTrack:
     # ---- labels -------------------------------------------------------------------------------------
     def dominant_label(self, dominance: float) -> str:
         """The top label if its count ≥ ``dominance`` × max(1, the runner-up's count), else ``label``."""
-        if not self.label_counts:
+        lc = self.label_counts
+        if not lc:
             return self.label
-        ranked = sorted(self.label_counts.items(), key=lambda kv: (-kv[1], kv[0]))
+        if len(lc) == 1:
+            ((top, n),) = lc.items()
+            return top if n >= dominance * 1.0 else self.label  # max(1.0, 0.0): no runner-up
+        ranked = _ranked2(lc) if len(lc) == 2 else sorted(lc.items(), key=_count_key)
         top, n = ranked[0]
-        second = ranked[1][1] if len(ranked) > 1 else 0.0
+        second = ranked[1][1]
         return top if n >= dominance * max(1.0, second) else self.label
 
     def subtype(self) -> str:
         """The argmax of the subtype histogram (empty when none)."""
-        if not self.subtype_counts:
+        sc = self.subtype_counts
+        if not sc:
             return ""
-        return sorted(self.subtype_counts.items(), key=lambda kv: (-kv[1], kv[0]))[0][0]
+        if len(sc) == 1:
+            return next(iter(sc))
+        return (_ranked2(sc) if len(sc) == 2 else sorted(sc.items(), key=_count_key))[0][0]
 
     # ---- geometry -----------------------------------------------------------------------------------
     def candidate_assoc_ready(self, *, min_obs: int, min_points: int, min_view: float) -> bool:

@@ -419,4 +419,7 @@ class MapState:
         counts = self.relation_texts.get((edge_type, child_label, parent_label))
         if not counts:
             return ""
-        return sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))[0][0]
+        if len(counts) == 1:
+            return next(iter(counts))
+        # integer counts and distinct texts: a strict total order, so the minimum is sorted()'s first
+        return min(counts.items(), key=lambda kv: (-kv[1], kv[0]))[0]
