@@ -14,10 +14,13 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
+import click
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from typer.core import TyperCommand
 
 from fslam import __version__
 from fslam.errors import FslamError
@@ -39,7 +42,7 @@ err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 def _fail(exc: FslamError, code: int = 1) -> typer.Exit:
-    err.print(f"[bold red]error:[/] {exc}", markup=True, highlight=False)
+    err.print(f"[bold red]error:[/] {escape(str(exc))}", markup=True, highlight=False)
     return typer.Exit(code)
 
 
@@ -983,6 +986,16 @@ def bench(
             "--force", help="Overwrite the results already in --out/<suite>/ (e.g. the committed ones)."
         ),
     ] = False,
+    executor: Annotated[
+        str, typer.Option("--executor", help=_EXECUTOR_HELP, rich_help_panel="Executor")
+    ] = "local",
+    address: Annotated[str, typer.Option("--address", help=_ADDRESS_HELP, rich_help_panel="Executor")] = "",
+    max_parallel: Annotated[
+        int, typer.Option("--max-parallel", help=_MAX_PARALLEL_HELP, rich_help_panel="Executor")
+    ] = 0,
+    dashboard: Annotated[
+        bool, typer.Option("--dashboard", help=_DASHBOARD_HELP, rich_help_panel="Executor")
+    ] = False,
 ) -> None:
     """Run a benchmark suite and write its results (README.md tables, results.json, plots) under --out/<suite>/.
 
@@ -998,21 +1011,207 @@ def bench(
       fslam bench benchmarks/suites/quick.toml --out /tmp/bench
 
       fslam bench mapper --part speed --force
+
+      fslam bench synthetic --executor ray --out /tmp/bench
     """
     from fslam.bench import run_suite
+    from fslam.bench.executor import ExecutorUnavailableError
 
     try:
-        with _progress(f"bench {Path(suite).stem}") as update:
+        with _job_progress(f"bench {Path(suite).stem}") as (update, on_counts):
+            spec = _executor_spec(executor, address, max_parallel, dashboard, on_counts)
 
             def progress(done: int, total: int | None, label: str = "") -> None:
                 update(done, total)
 
             path = run_suite(
-                suite, out_dir, quick=quick, say=out.print, progress=progress, part=part, force=force
+                suite,
+                out_dir,
+                quick=quick,
+                say=out.print,
+                progress=progress,
+                part=part,
+                force=force,
+                executor=spec,
             )
+    except ExecutorUnavailableError as exc:
+        raise _fail(exc, 2) from None
     except FslamError as exc:
         raise _fail(exc) from None
     out.print(f"results in {path}")
+
+
+_EXECUTOR_HELP = (
+    "Where jobs run: local (a pool of local worker processes, the default) or ray (needs the cluster extra)."
+)
+_ADDRESS_HELP = (
+    "--executor ray: the cluster to join: auto (this machine's `ray start` cluster) or ray://host:port; "
+    "empty (default): start Ray on this machine for the run."
+)
+_MAX_PARALLEL_HELP = "Jobs at a time (0: 2 local workers, or every CPU of the Ray cluster)."
+_DASHBOARD_HELP = "--executor ray without --address: start Ray's dashboard on 127.0.0.1 (off by default)."
+
+
+@contextlib.contextmanager
+def _job_progress(
+    description: str,
+) -> Iterator[tuple[Callable[[int, int | None], None], Callable[[Any], None]]]:
+    """A rich progress bar on stderr with the executor's running and failed jobs beside the count."""
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[running]} running · {task.fields[failed]} failed"),
+        TimeElapsedColumn(),
+        console=err,
+        transient=True,
+    ) as prog:
+        task = prog.add_task(description, total=None, running=0, failed=0)
+
+        def update(done: int, total: int | None) -> None:
+            prog.update(task, completed=done, total=total)
+
+        def on_counts(c: Any) -> None:
+            prog.update(task, running=c.running, failed=c.failed)
+
+        yield update, on_counts
+
+
+def _executor_spec(
+    executor: str, address: str, max_parallel: int, dashboard: bool, on_counts: Callable[[Any], None]
+) -> Any:
+    """The :class:`~fslam.bench.executor.ExecutorSpec` of the executor options, or a usage error (exit 2)."""
+    from fslam.bench.executor import ExecutorError, ExecutorKind, ExecutorSpec
+
+    kind = _choice(ExecutorKind, executor, "--executor")
+    try:
+        return ExecutorSpec(
+            kind=kind, address=address, max_parallel=max_parallel, dashboard=dashboard, on_counts=on_counts
+        )
+    except ExecutorError as exc:
+        raise typer.BadParameter(str(exc)) from None
+
+
+def _spread_greedy(args: list[str], names: tuple[str, ...]) -> list[str]:
+    """``--recipes A B C`` → ``--recipes A --recipes B --recipes C``: an option that takes several values.
+
+    The values run up to the next option, ``--``, or a ``.mcap`` path (a log, not a recipe).
+    """
+    out: list[str] = []
+    greedy = False
+    for i, a in enumerate(args):
+        if a == "--":
+            out += args[i:]
+            break
+        if a in names:
+            greedy = True
+            continue
+        if a.startswith("-"):
+            greedy = any(a.startswith(f"{n}=") for n in names if n.startswith("--"))
+            out.append(a)
+            continue
+        if greedy and not a.endswith(".mcap"):
+            out += [names[0], a]
+            continue
+        greedy = False
+        out.append(a)
+    return out
+
+
+class _SweepCommand(TyperCommand):
+    """``fslam sweep``'s command: ``--recipes`` takes several values (``--recipes R1.toml R2.toml``)."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        return super().parse_args(ctx, _spread_greedy(list(args), ("--recipes", "-r")))
+
+
+@app.command(cls=_SweepCommand)
+def sweep(
+    logs: Annotated[
+        list[Path], typer.Argument(help="Logs to replay (MCAP); on a cluster, paths every node sees.")
+    ],
+    recipes: Annotated[
+        list[str],
+        typer.Option(
+            "--recipes",
+            "-r",
+            help="Replay recipes (replays/<name>.toml by name, or paths), one column group each; the first "
+            "is the baseline of the deltas. Takes several values: --recipes R1.toml R2.toml.",
+        ),
+    ],
+    out_dir: Annotated[Path, typer.Option("--out", help="Output directory (JSON, Markdown, plots).")],
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override a config key of every replay: key=value (repeatable)."),
+    ] = None,
+    from_stage: Annotated[
+        str, typer.Option("--from", help="First stage to recompute (default: each recipe's \\[replay] from).")
+    ] = "",
+    cache: Annotated[
+        Path | None,
+        typer.Option(
+            "--cache", help="Replay and evaluation cache (default: $FSLAM_BENCH_CACHE, else OUT/.cache)."
+        ),
+    ] = None,
+    evaluations: Annotated[
+        str,
+        typer.Option(
+            "--evaluations",
+            help="What to evaluate, comma-separated: ate, graph, runtime, correction, mapper.",
+        ),
+    ] = "ate,graph,runtime",
+    force: Annotated[bool, typer.Option("--force", help="Overwrite the results already in --out.")] = False,
+    executor: Annotated[
+        str, typer.Option("--executor", help=_EXECUTOR_HELP, rich_help_panel="Executor")
+    ] = "local",
+    address: Annotated[str, typer.Option("--address", help=_ADDRESS_HELP, rich_help_panel="Executor")] = "",
+    max_parallel: Annotated[
+        int, typer.Option("--max-parallel", help=_MAX_PARALLEL_HELP, rich_help_panel="Executor")
+    ] = 0,
+    dashboard: Annotated[
+        bool, typer.Option("--dashboard", help=_DASHBOARD_HELP, rich_help_panel="Executor")
+    ] = False,
+) -> None:
+    """Replay and evaluate every log × recipe: one table with a row per log, a column group per recipe and
+    the deltas against the first recipe (README.md, results.json, plots in --out; docs/sweep.md).
+
+    A failed job is a marked cell and a line under "Failed jobs", not an error. An existing,
+    non-empty --out is only overwritten with --force.
+
+    [bold]Examples[/]
+
+      fslam sweep runs/*.mcap --recipes paper-exact rt-variant --out /tmp/sweep
+
+      fslam sweep a.mcap b.mcap --recipes R1.toml R2.toml --set map.assoc.w_penalty=0 --out /tmp/sweep
+
+      fslam sweep /shared/logs/*.mcap --recipes R1.toml R2.toml --executor ray --address auto --out /shared/sweep
+    """
+    from fslam.bench.executor import ExecutorUnavailableError
+    from fslam.bench.sweep import SweepSpec, run_sweep
+
+    try:
+        with _job_progress("sweep") as (update, on_counts):
+            ex = _executor_spec(executor, address, max_parallel, dashboard, on_counts)
+            spec = SweepSpec(
+                logs=tuple(str(p) for p in logs),
+                recipes=tuple(recipes),
+                sets=tuple(set_ or ()),
+                from_stage=from_stage,
+                evaluations=tuple(e.strip() for e in evaluations.split(",") if e.strip()),
+            )
+
+            def progress(c: Any, total: int) -> None:
+                update(c.completed, total)
+
+            report = run_sweep(
+                spec, out_dir, cache_dir=cache, executor=ex, force=force, say=out.print, progress=progress
+            )
+    except ExecutorUnavailableError as exc:
+        raise _fail(exc, 2) from None
+    except FslamError as exc:
+        raise _fail(exc) from None
+    jobs = report.results["jobs"]
+    out.print(f"{jobs['ok']} of {jobs['total']} jobs ok, {jobs['failed']} failed; results in {report.path}")
 
 
 def main() -> None:

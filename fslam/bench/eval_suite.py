@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from fslam.bench.executor import ExecutorSpec
 from fslam.bench.harness import Progress, run_toml_suite
 from fslam.bench.suites import write_results
 
@@ -28,9 +29,10 @@ def synthetic(
     quick: bool = False,
     say: Callable[[str], None] = _quiet,
     progress: Progress | None = None,
+    executor: ExecutorSpec | None = None,
 ) -> Path:
     """The ``synthetic`` suite (``--quick``: its ``[quick]`` subset)."""
-    return run_toml_suite("synthetic", out_dir, quick=quick, say=say, progress=progress)
+    return run_toml_suite("synthetic", out_dir, quick=quick, say=say, progress=progress, executor=executor)
 
 
 def quick(
@@ -39,9 +41,10 @@ def quick(
     quick: bool = False,
     say: Callable[[str], None] = _quiet,
     progress: Progress | None = None,
+    executor: ExecutorSpec | None = None,
 ) -> Path:
     """The ``quick`` smoke suite (already tiny; ``--quick`` changes nothing)."""
-    return run_toml_suite("quick", out_dir, quick=quick, say=say, progress=progress)
+    return run_toml_suite("quick", out_dir, quick=quick, say=say, progress=progress, executor=executor)
 
 
 def evaluator(out_dir: Path, *, quick: bool = False, say: Callable[[str], None] = _quiet) -> Path:

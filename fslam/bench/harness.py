@@ -36,25 +36,25 @@ from typing import Any
 from fslam import __version__
 from fslam.bench.aggregate import ATE_THRESHOLDS_MM, _results, _Seq, _trajectories, success_curve
 from fslam.bench.evaluate import (
-    _EVAL_FORMAT,
     DEFAULT_EVALUATIONS,
     EVALUATIONS,
     channel_digests,
     evaluate_run,
     keyframe_correction,
 )
+from fslam.bench.executor import ExecutorKind, ExecutorSpec, JobExecutor, ensure_available, open_executor
 from fslam.bench.jobs import (
     Progress,
     Say,
     _code_digests,
     _default_cache_dir,
     _error,
-    _Inline,
+    _eval_key,
     _key,
     _perturb_job,
-    _pool,
     _quiet,
     _record_job,
+    _replay_key,
     _resolved_record,
     _resolved_replay,
     _variant_job,
@@ -113,6 +113,7 @@ def run_benchmark(
     workers: int | None = None,
     say: Say = _quiet,
     progress: Progress | None = None,
+    executor: ExecutorSpec | None = None,
 ) -> BenchReport:
     """Run a suite and write ``README.md``, ``results.json`` and the PNG plots into ``out_dir``.
 
@@ -124,10 +125,19 @@ def run_benchmark(
         workers: Worker processes (default: the suite's, else ``min(2, cpu count)``); 1 runs in-process.
         say: Called with one line per finished job.
         progress: Called with (jobs done, jobs in all, what finished).
+        executor: Where the jobs run (default: the local pool of ``workers`` processes; its
+            ``max_parallel``, when set, replaces ``workers``). Ray is started at the first job that is not
+            cached, and ``results.json`` then names it under ``executor``.
+
+    Raises:
+        ExecutorUnavailableError: The executor needs a dependency that is not installed.
     """
     t_start = time.perf_counter()
+    ensure_available(executor)
     cache = Path(cache_dir) if cache_dir is not None else _default_cache_dir(spec)
-    n_workers = workers or spec.workers or min(2, os.cpu_count() or 1)
+    n_workers = (
+        (executor.max_parallel if executor else 0) or workers or spec.workers or min(2, os.cpu_count() or 1)
+    )
     digests = _code_digests()
     counters = dict.fromkeys(
         (
@@ -162,16 +172,19 @@ def run_benchmark(
         if progress is not None:
             progress(done, total, label)
 
-    executor: cf.Executor | None = None
+    pool: JobExecutor | None = None
     pending: dict[cf.Future[Any], tuple[str, _Seq, str]] = {}
 
     def submit(
         fn: Callable[[dict[str, Any]], dict[str, Any]], task: dict[str, Any], kind: str, seq: _Seq, name: str
     ) -> None:
-        nonlocal executor
-        if executor is None:
-            executor = _Inline() if n_workers <= 1 else _pool(n_workers)
-        pending[executor.submit(fn, task)] = (kind, seq, name)
+        nonlocal pool, n_workers
+        if pool is None:
+            pool = open_executor(executor, n_workers)
+            n_workers = pool.parallel
+            if executor is not None and executor.kind is not ExecutorKind.LOCAL:
+                say(f"jobs run on {pool.describe()}")
+        pending[pool.submit(fn, task)] = (kind, seq, name)
 
     def fail_variants(seq: _Seq, why: str) -> None:
         for v in spec.variants:
@@ -190,32 +203,12 @@ def run_benchmark(
             try:
                 if v.replay:
                     _recipes, cfg = _resolved_replay(parent, v)
-                    rkey = _key(
-                        {
-                            "kind": "replay",
-                            "parent": seq.key,
-                            "config": cfg,
-                            "from": v.from_stage,
-                            "recipes": v.recipes,
-                            "fslam": __version__,
-                            "code": digests["run"],
-                        }
-                    )
+                    rkey = _replay_key(seq.key, cfg, v, digests)
                     log_path = seq.dir / f"replay-{rkey[:16]}.mcap"
                 else:
                     rkey = seq.key
                     log_path = parent
-                ekey = _key(
-                    {
-                        "kind": "eval",
-                        "log": rkey,
-                        "pose": v.pose_setting,
-                        "evaluations": spec.evaluations,
-                        "format": _EVAL_FORMAT,
-                        "code": digests["eval"],
-                        **({"eval_sets": list(spec.eval_sets)} if spec.eval_sets else {}),
-                    }
-                )
+                ekey = _eval_key(rkey, v, spec.evaluations, spec.eval_sets, digests)
                 eval_path = seq.dir / f"eval-{ekey[:16]}.json"
             except Exception as exc:
                 seq.runs[v.name] = {"status": "failed", "step": "replay", "error": _error(exc)}
@@ -357,11 +350,13 @@ def run_benchmark(
                     counters["failed"] += int(res.get("status") == "failed")
                     tick(label, outcome)
     finally:
-        if executor is not None:
-            executor.shutdown(wait=True, cancel_futures=True)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     wall = time.perf_counter() - t_start
     results = _results(spec, seqs, counters, wall, n_workers, cache)
+    if executor is not None and executor.kind is not ExecutorKind.LOCAL:
+        results["executor"] = {**executor.to_dict(), **(pool.info() if pool is not None else {})}
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     from fslam.bench import plots
@@ -384,7 +379,8 @@ def run_toml_suite(
     quick: bool = False,
     say: Say = _quiet,
     progress: Progress | None = None,
+    executor: ExecutorSpec | None = None,
 ) -> Path:
     """Load a suite file by name or path and run it (the shape of a ``SUITES`` entry)."""
     spec = load_suite(name, quick=quick)
-    return run_benchmark(spec, Path(out_dir), say=say, progress=progress).path
+    return run_benchmark(spec, Path(out_dir), say=say, progress=progress, executor=executor).path

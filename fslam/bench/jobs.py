@@ -21,7 +21,7 @@ from typing import Any
 
 import fslam
 from fslam import __version__
-from fslam.bench.evaluate import _evaluator, _slim, evaluate_run
+from fslam.bench.evaluate import _EVAL_FORMAT, _evaluator, _slim, evaluate_run
 from fslam.bench.perturb import PerturbConfig
 from fslam.bench.suite_file import SuiteSpec, VariantSpec
 from fslam.bench.suites import BenchError
@@ -98,17 +98,62 @@ def _resolved_record(recorder: str, sets: Sequence[str]) -> tuple[str, str, list
 
 def _resolved_replay(parent: Path, variant: VariantSpec) -> tuple[list[Any], dict[str, Any]]:
     """(recipes, resolved config dict) of a replay of ``parent``, as ``fslam replay`` resolves it."""
+    from fslam.pipeline import load_recipe
+    from fslam.pipeline.config import find_recipe
+
+    recipes = [load_recipe(find_recipe(r)) for r in variant.recipes]
+    return recipes, _resolved_replay_config(parent, recipes, variant.sets)
+
+
+def _resolved_replay_config(parent: Path, recipes: Sequence[Any], sets: Sequence[str]) -> dict[str, Any]:
+    """The resolved config dict of a replay of ``parent`` with loaded ``recipes`` and ``sets``."""
     from fslam.config import config_to_dict, strip_redacted
     from fslam.log import open_log
-    from fslam.pipeline import Recipe, get_pipeline, get_source, load_recipe, resolve_config
-    from fslam.pipeline.config import find_recipe, run_config_type
+    from fslam.pipeline import Recipe, get_pipeline, get_source, resolve_config
+    from fslam.pipeline.config import run_config_type
 
     info = open_log(parent).run_info
     cls = run_config_type(get_pipeline(info.pipeline), get_source(str(info.source.get("kind", ""))))
     base = resolve_config(cls(), [Recipe(f"{parent} (recorded config)", strip_redacted(info.config), {}, {})])
-    recipes = [load_recipe(find_recipe(r)) for r in variant.recipes]
-    cfg = resolve_config(base, recipes, list(variant.sets))
-    return recipes, config_to_dict(cfg)
+    return config_to_dict(resolve_config(base, list(recipes), list(sets)))
+
+
+def _replay_key(
+    parent_key: str, cfg: Mapping[str, Any], variant: VariantSpec, digests: Mapping[str, str]
+) -> str:
+    """Cache key of a replay: its parent log's key, resolved config, start stage, recipes, fslam and code."""
+    return _key(
+        {
+            "kind": "replay",
+            "parent": parent_key,
+            "config": cfg,
+            "from": variant.from_stage,
+            "recipes": variant.recipes,
+            "fslam": __version__,
+            "code": digests["run"],
+        }
+    )
+
+
+def _eval_key(
+    log_key: str,
+    variant: VariantSpec,
+    evaluations: Sequence[str],
+    eval_sets: Sequence[str],
+    digests: Mapping[str, str],
+) -> str:
+    """Cache key of an evaluation: the evaluated log's key, pose setting, evaluations, format and code."""
+    return _key(
+        {
+            "kind": "eval",
+            "log": log_key,
+            "pose": variant.pose_setting,
+            "evaluations": evaluations,
+            "format": _EVAL_FORMAT,
+            "code": digests["eval"],
+            **({"eval_sets": list(eval_sets)} if eval_sets else {}),
+        }
+    )
 
 
 def _init_worker() -> None:
@@ -192,11 +237,12 @@ def _variant_job(task: dict[str, Any]) -> dict[str, Any]:
         if v.replay and not (log_path.exists() and log_path.with_suffix(".json").exists()):
             tmp = log_path.with_name(f".{log_path.stem}.{os.getpid()}.tmp.mcap")
             tmp.unlink(missing_ok=True)
+            recipes = task.get("recipe_objects") or [load_recipe(find_recipe(r)) for r in v.recipes]
             try:
                 result = replay(
                     task["parent"],
                     out=tmp,
-                    recipes=[load_recipe(find_recipe(r)) for r in v.recipes],
+                    recipes=list(recipes),
                     sets=list(v.sets),
                     from_stage=v.from_stage or None,
                 )

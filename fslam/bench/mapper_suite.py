@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from fslam.bench.executor import ExecutorSpec
 from fslam.bench.harness import (
     Progress,
     SuiteSpec,
@@ -946,6 +947,7 @@ def run(
     speed: SpeedConfig | None = None,
     cache_dir: Path | None = None,
     part: str = "all",
+    executor: ExecutorSpec | None = None,
 ) -> Path:
     """``fslam bench mapper``: part 1 (the suite file) then part 2 (speed); results under ``out_dir``.
 
@@ -960,6 +962,8 @@ def run(
         part: ``all``; ``quality`` (part 1 alone, no speed section); or ``speed`` (part 2 alone: part 1's
             results are read back from ``out_dir/results.json`` and kept, the speed section replaced).
             Each part records the digests of the code it ran (``code_part1`` / ``code_part2``).
+        executor: Where part 1's jobs run (an :class:`~fslam.bench.executor.ExecutorSpec`; default the
+            local pool). Part 2 always runs in one local single-core worker process: it measures speed.
     """
     from fslam.bench.jobs import _code_digests, _default_cache_dir
 
@@ -973,7 +977,9 @@ def run(
     if part == "speed":
         results = _previous_part1(Path(out_dir))
     else:
-        report = run_benchmark(spec, Path(out_dir), cache_dir=cache, say=say, progress=progress)
+        report = run_benchmark(
+            spec, Path(out_dir), cache_dir=cache, say=say, progress=progress, executor=executor
+        )
         results = dict(report.results)
         results["code_part1"] = _code_digests()
     rt_rows, rt_md = _rt_table(spec, results)

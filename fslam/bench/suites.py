@@ -10,10 +10,13 @@ import platform
 import subprocess
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fslam import __version__
 from fslam.errors import FslamError
+
+if TYPE_CHECKING:
+    from fslam.bench.executor import ExecutorSpec
 
 __all__ = ["SUITES", "BenchError", "environment", "git_state", "run_suite", "suite_dir", "write_results"]
 
@@ -148,11 +151,13 @@ def run_suite(
     progress: Callable[[int, int | None, str], None] | None = None,
     part: str = "all",
     force: bool = False,
+    executor: ExecutorSpec | None = None,
 ) -> Path:
     """Run a suite (registered, or a suite TOML by name or path) and write its results under ``out_dir``.
 
     ``part`` selects a part of a suite that has parts (``mapper``: all, quality, speed); other suites
-    take only ``all``.
+    take only ``all``. ``executor`` (an :class:`~fslam.bench.executor.ExecutorSpec`) says where the jobs
+    of the suites built on the harness run (TOML suites, ``synthetic``, ``quick``, ``mapper``).
 
     Raises:
         BenchError: ``out_dir/<suite>`` exists and is not empty (its results would be overwritten;
@@ -167,15 +172,29 @@ def run_suite(
         params = inspect.signature(fn).parameters
     if part != "all" and "part" not in params:
         raise BenchError(f"bench {Path(name).stem}: --part {part} is for the mapper suite only")
+    if fn is not None and executor is not None and "executor" not in params:
+        from fslam.bench.executor import ExecutorSpec
+
+        if executor != ExecutorSpec():
+            raise BenchError(
+                f"bench {name}: --executor / --address / --max-parallel are for the suites that run jobs "
+                "(synthetic, quick, mapper and suite TOMLs), not for this one"
+            )
     _check_overwrite(suite_dir(name, out_dir), force=force, part=part)
     if fn is None:
         from fslam.bench.harness import find_suite, run_toml_suite
 
         path = find_suite(name)
-        return Path(run_toml_suite(path, out_dir / Path(name).stem, quick=quick, say=say, progress=progress))
+        return Path(
+            run_toml_suite(
+                path, out_dir / Path(name).stem, quick=quick, say=say, progress=progress, executor=executor
+            )
+        )
     kwargs: dict[str, Any] = {"quick": quick, "say": say}
     if progress is not None and "progress" in params:
         kwargs["progress"] = progress
     if "part" in params:
         kwargs["part"] = part
+    if executor is not None and "executor" in params:
+        kwargs["executor"] = executor
     return Path(fn(out_dir / name, **kwargs))
