@@ -153,3 +153,69 @@ def test_points_inside_boxes_follow_the_yaw() -> None:
     assert counts == {"cab": 1, "dr": 2, "h": 1}
     assert node_point_counts(gt, np.array([[0.02, 2.25, 0.0]]))["dr"] == 0
     assert node_point_counts(gt, np.array([[0.02, 2.25, 0.0]]), margin_m=0.02)["dr"] == 1
+
+
+def _tum_folder(root: Path, gt_doc: dict[str, Any], with_gt_poses: bool = True) -> Path:
+    """A two-frame TUM folder (frames.txt layout) whose depth is the toy cabinet seen from ``T_LOOK_Y``."""
+    import cv2
+
+    from fslam.geom import quat_xyzw_from_R
+
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    proj = OracleProjector(parse_functional_gt(gt_doc, "toy.json").to_scene(), CAM)
+    box_z, _ = proj.box_depth(T_LOOK_Y)
+    depth = np.round(np.where(box_z > 0, box_z, 3.0) * 5000).astype(np.uint16)
+    depth[:, :70] = 5000  # something 1 m away hides the left part of the cabinet
+    rows, poses = [], []
+    for i in range(2):
+        stamp = f"100.{i}000"
+        cv2.imwrite(str(root / f"rgb/{i}.png"), np.full((CAM.height, CAM.width, 3), 90 + i, np.uint8))
+        cv2.imwrite(str(root / f"depth/{i}.png"), depth)
+        rows.append(f"{i} {stamp} rgb/{i}.png depth/{i}.png")
+        q = quat_xyzw_from_R(T_LOOK_Y[:3, :3])
+        poses.append(f"{stamp} 0 0 0 {q[0]} {q[1]} {q[2]} {q[3]}")
+    (root / "frames.txt").write_text("\n".join(rows) + "\n")
+    if with_gt_poses:
+        (root / "groundtruth.txt").write_text("\n".join(poses) + "\n")
+    return root
+
+
+def test_tum_source_emits_oracle_masks_scene_and_graph_ground_truth(tmp_path: Path) -> None:
+    from fslam.msgs import GroundTruthMasks, GroundTruthScene
+    from fslam.sources.dataset_source import TumSource, TumSourceConfig
+    from fslam.sources.tum import TumConfig
+
+    gt_file = tmp_path / "gt.json"
+    gt_file.write_text(json.dumps(_doc()))
+    folder = _tum_folder(tmp_path / "seq", _doc())
+    tum = TumConfig(intrinsics=(CAM.fx, CAM.fy, CAM.cx, CAM.cy), width=CAM.width, height=CAM.height)
+    src = TumSource(TumSourceConfig(path=str(folder), tum=tum, functional_gt=str(gt_file)))
+    items = list(src.frames())
+    assert len(items) == 2 and all(isinstance(it, tuple) for it in items)
+    (_, x0), (f1, x1) = items
+    assert set(x0) == {"/gt/masks", "/gt/scene"} and set(x1) == {"/gt/masks"}
+    scene_msg = x0["/gt/scene"]
+    assert isinstance(scene_msg, GroundTruthScene) and scene_msg.schema == "fslam.synthetic.Scene/1"
+    assert Scene.from_dict(json.loads(scene_msg.scene_json)) == parse_functional_gt(_doc()).to_scene()
+    masks = x1["/gt/masks"]
+    assert isinstance(masks, GroundTruthMasks) and masks.frame == 1 and masks.stamp_ns == f1.stamp_ns
+    assert not masks.instance[:, :70].any(), "the occluded part is not the cabinet"
+    assert set(np.unique(masks.instance[:, 70:]).tolist()) == {0, 1, 2, 3}
+    np.testing.assert_array_equal(masks.role, np.array([0, 1, 2, 3], np.uint8)[masks.instance])
+    names = [name for name, _, _ in src.attachments()]
+    assert names == [
+        "ground_truth/groundtruth.txt",
+        "ground_truth/functional_gt.json",
+        "ground_truth/scene.json",
+        "ground_truth/fungraph/TUM.annotations.json",
+        "ground_truth/fungraph/TUM.relations.json",
+        "ground_truth/fungraph/all_edges.json",
+        "ground_truth/fungraph/all_labels.json",
+        "ground_truth/fungraph/scans/toy_cabinet.ply",
+    ]
+    assert src.describe()["functional_gt"]["roles"] == {"C": 1, "O": 1, "U": 1}
+    no_poses = _tum_folder(tmp_path / "nogt", _doc(), with_gt_poses=False)
+    src = TumSource(TumSourceConfig(path=str(no_poses), tum=tum, functional_gt=str(gt_file)))
+    with pytest.raises(SourceError, match=r"frame 0 has no ground-truth pose; source\.functional_gt"):
+        list(src.frames())

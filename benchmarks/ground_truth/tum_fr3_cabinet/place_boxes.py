@@ -36,7 +36,15 @@ BOXES = [
 # handle centres: medians of the protruding points of each grip (z = 0.519, 0.447, 0.296, 0.146)
 for k, zc in enumerate((0.519, 0.447, 0.296, 0.146), start=1):
     BOXES.append(
-        (f"handle_{k}", "handle", "U", f"drawer_{k}", HANDLE_X, HANDLE_Y, (zc - HANDLE_H / 2, zc + HANDLE_H / 2))
+        (
+            f"handle_{k}",
+            "handle",
+            "U",
+            f"drawer_{k}",
+            HANDLE_X,
+            HANDLE_Y,
+            (zc - HANDLE_H / 2, zc + HANDLE_H / 2),
+        )
     )
 
 
@@ -58,7 +66,12 @@ def main() -> None:
     for node_id, label, role, parent, x, y, z in BOXES:
         nodes.append({"id": node_id, "label": label, "role": role, "parent": parent, **world_box(x, y, z)})
     relations = [
-        {"element": f"handle_{k}", "object": "cabinet", "carrier": f"drawer_{k}", "description": "pull to open or close"}
+        {
+            "element": f"handle_{k}",
+            "object": "cabinet",
+            "carrier": f"drawer_{k}",
+            "description": "pull to open or close",
+        }
         for k in range(1, 5)
     ]
     doc = {

@@ -397,8 +397,8 @@ FINDINGS = """## Findings
 * **HH roles from flat relations.** With element → object relations only (the default, as on the
   synthetic world), HH's topology rule makes the drawers U, so its C column is empty; the hierarchy
   evaluation above gives them C.
-* Frame 0's ground-truth pose is a few centimetres off the depth (the oracle keeps 50 % of the box pixels
-  there, against a median of 93 %); the depth test removes the misregistered pixels.
+* Frame 0's ground-truth pose is about 5 cm off the depth (the oracle keeps 50 % of the box pixels there,
+  against a median of 93 % per frame); the depth test removes the misregistered pixels.
 """
 
 
