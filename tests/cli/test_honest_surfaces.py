@@ -47,14 +47,13 @@ def test_logs_without_simulated_back_ends_display_as_before(
     ("setting", "needle"),
     [
         ('perceive.tagger="ram++"', "perceive.tagger = ram++: not implemented in this build"),
-        ('perceive.segmenter="sam3"', "perceive.segmenter = sam3: not implemented in this build"),
         ('track.backbone="mast3r"', "track.backbone = mast3r: not implemented in this build"),
     ],
 )
 def test_unimplemented_back_ends_say_so(
     tmp_path: Path, cli: Callable[..., CliResult], setting: str, needle: str
 ) -> None:
-    """RAM++, SAM3 and MASt3R are refused as not implemented (not "install ..."), naming what works."""
+    """RAM++ and MASt3R are refused as not implemented (not "install ..."), naming what works."""
     out = tmp_path / "x.mcap"
     r = cli("record", "synthetic-tiny", "-o", out, "--set", setting)
     assert r.exit_code == 1 and needle in r.stderr, r.stderr

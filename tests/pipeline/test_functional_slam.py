@@ -182,7 +182,6 @@ def test_repetitive_world_drifts_and_loop_closure_lowers_ate(tmp_path: Path) -> 
     [
         ('track.backbone="mast3r"', "track.backbone = mast3r: not implemented in this build"),
         ('perceive.tagger="ram++"', "perceive.tagger = ram++: not implemented in this build"),
-        ('perceive.segmenter="sam3"', "perceive.segmenter = sam3: not implemented in this build"),
     ],
 )
 def test_unimplemented_model_backends_say_so(
@@ -193,4 +192,16 @@ def test_unimplemented_model_backends_say_so(
     r = cli("record", "synthetic-tiny", "-o", out, "--set", setting)
     assert r.exit_code == 1 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert "would not help" in r.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("backend", ['perceive.segmenter="sam3"', 'perceive.tagger="clip"'])
+def test_model_backends_without_weights_name_the_key(
+    tmp_path: Path, cli: Callable[..., CliResult], backend: str
+) -> None:
+    """SAM3 / CLIP without a weights folder: one line naming the path key, no log left."""
+    out = tmp_path / "x.mcap"
+    r = cli("record", "synthetic-tiny", "-o", out, "--set", backend)
+    key = "perceive.sam3.model_path" if "sam3" in backend else "perceive.clip.model_path"
+    assert r.exit_code == 1 and key in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not out.exists()
