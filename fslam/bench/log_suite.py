@@ -751,13 +751,22 @@ def _run_bytes(out_dir: Path, *, quick: bool, say: Callable[[str], None]) -> Pat
     config = {**previous.get("config", {}), "part": "bytes", "quick": quick, "kitchen_frames": kitchen_frames}
     if previous.get("environment"):
         config["kept_from"] = previous["environment"]
-    return write_results(out_dir, "log", results, _markdown(results), config=config)
+    return write_results(out_dir, "log", results, _markdown(results, kept="write" in results), config=config)
 
 
-def _markdown(r: dict[str, Any]) -> str:
+def _markdown(r: dict[str, Any], *, kept: bool = False) -> str:
     if "write" not in r:
         return _bytes_markdown(r)
     lines = [
+        *(
+            [
+                "The sections before the kitchen's log bytes were kept from an earlier run "
+                "(`--part bytes`; its environment is `config.kept_from` in results.json).",
+                "",
+            ]
+            if kept
+            else []
+        ),
         f"Workload: {r['frames']} frames of 640×480 RGB (built-in source) + uint16 depth + "
         "the stage messages of a full pipeline per frame.",
         "",
