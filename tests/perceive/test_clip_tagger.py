@@ -40,7 +40,7 @@ def tiny_clip(factory: pytest.TempPathFactory) -> Path:
 
 
 def _tiny_clip(folder: Path) -> Path:
-    from tokenizers import Tokenizer, models, pre_tokenizers
+    from tokenizers import Tokenizer, models, pre_tokenizers, processors
 
     words = {"[PAD]", "[UNK]", "[EOS]", "a", "photo", "of", "."}
     for label in scene_vocabulary():
@@ -48,6 +48,10 @@ def _tiny_clip(folder: Path) -> Path:
     vocab = {w: i for i, w in enumerate(sorted(words))}
     tok = Tokenizer(models.WordLevel(vocab, unk_token="[UNK]"))
     tok.pre_tokenizer = pre_tokenizers.Whitespace()
+    # CLIP pools the text at its end token: without one every prompt would pool its first word
+    tok.post_processor = processors.TemplateProcessing(
+        single="$A [EOS]", special_tokens=[("[EOS]", vocab["[EOS]"])]
+    )
     fast = transformers.PreTrainedTokenizerFast(
         tokenizer_object=tok, pad_token="[PAD]", unk_token="[UNK]", eos_token="[EOS]"
     )
@@ -119,6 +123,7 @@ def test_scores_are_clips_zero_shot_probabilities(weights: Path) -> None:
         out = hf(**text, pixel_values=proc(images=[rgb], return_tensors="pt")["pixel_values"])
     np.testing.assert_allclose(scores, out.logits_per_image.softmax(-1)[0].numpy(), rtol=1e-5, atol=1e-7)
     assert scores.shape == (4,) and scores.sum() == pytest.approx(1.0, abs=1e-5)
+    assert len(set(scores.tolist())) == 4  # the labels are told apart, so the check above can fail
 
 
 def test_select_tags_takes_top_k_above_the_floor() -> None:
