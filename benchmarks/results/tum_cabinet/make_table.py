@@ -397,6 +397,12 @@ FINDINGS = """## Findings
 * **HH roles from flat relations.** With element → object relations only (the default, as on the
   synthetic world), HH's topology rule makes the drawers U, so its C column is empty; the hierarchy
   evaluation above gives them C.
+* **Perception on this scene.** The cabinet is detected only in frames with a unit detection too (24 of
+  58 frames in seed 0: 9–31, where the handles are visible, and 2 and 35, with a false-positive or
+  confused unit): elsewhere the reference's 2D rule r2 drops it (an O or C without a unit child), as it
+  would drop a real detection. The simulated LLM never locks a scene type on this one-object
+  scene (it stays `unknown`); its prompts are the cabinet's drawers and doors with handles and knobs, so a
+  door and knobs appear as confusions.
 * Frame 0's ground-truth pose is about 5 cm off the depth (the oracle keeps 50 % of the box pixels there,
   against a median of 93 % per frame); the depth test removes the misregistered pixels.
 """
