@@ -76,12 +76,15 @@ class GeneratorState:
         if self.bit_generator != _PCG64:
             raise MessageError(f"{where}: noise generator {self.bit_generator!r} is not supported")
         bg = np.random.PCG64()
-        bg.state = {
-            "bit_generator": _PCG64,
-            "state": {"state": self.state, "inc": self.inc},
-            "has_uint32": self.has_uint32,
-            "uinteger": self.uinteger,
-        }
+        try:
+            bg.state = {
+                "bit_generator": _PCG64,
+                "state": {"state": self.state, "inc": self.inc},
+                "has_uint32": self.has_uint32,
+                "uinteger": self.uinteger,
+            }
+        except (ValueError, TypeError, OverflowError) as exc:
+            raise MessageError(f"{where}: the noise generator state is invalid ({exc})") from None
         return np.random.Generator(bg)
 
 

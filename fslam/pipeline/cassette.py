@@ -108,7 +108,12 @@ class Cassette:
         self._pending: dict[str, list[CassetteEntry]] = defaultdict(list)
 
     def load(
-        self, frame: int, entries: Iterable[CassetteEntry], referents: Mapping[str, Any] | None = None
+        self,
+        frame: int,
+        entries: Iterable[CassetteEntry],
+        referents: Mapping[str, Any] | None = None,
+        *,
+        damaged: bool = False,
     ) -> None:
         """Add the entries the log recorded at ``frame`` (a streaming replay loads them ahead of use).
 
@@ -117,13 +122,19 @@ class Cassette:
             entries: Its cassette entries.
             referents: The log's messages of that frame by logical topic; an entry that references a
                 stage output (``response_ref``) gets its response from there.
+            damaged: The frame lies in a damaged chunk a replay skips (``--skip-damaged``): a reference
+                that cannot be resolved stays unresolved (an error only if a call asks for it).
 
         Raises:
             PipelineError: A referenced message is missing or does not match the entry's hash.
         """
         for e in entries:
             if e.response_ref:
-                e = resolve_reference(e, frame, referents or {})
+                try:
+                    e = resolve_reference(e, frame, referents or {})
+                except PipelineError:
+                    if not damaged:
+                        raise
             self._recorded.setdefault(e.key, {})[e.occurrence] = e
             self._loaded.append((frame, e.key, e.occurrence))
 

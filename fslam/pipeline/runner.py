@@ -724,7 +724,7 @@ class _CassetteTape:
             for topic in self.topics:
                 rec = bundle.messages.get(topic)
                 if rec is not None:
-                    cassette.load(bundle.frame, rec.entries, bundle.messages)
+                    cassette.load(bundle.frame, rec.entries, bundle.messages, damaged=bundle.damaged)
 
     def census(self, key: str) -> dict[int, int]:
         """``{occurrence: frame}`` of every entry of ``key`` in the log (a full streaming pass; for misses)."""

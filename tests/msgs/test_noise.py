@@ -126,3 +126,11 @@ def test_generator_state_round_trips_128_bits() -> None:
     assert np.array_equal(back.generator("x").random(4), g.random(4))
     with pytest.raises(MessageError, match="MT19937"):
         GeneratorState.from_numpy(np.random.Generator(np.random.MT19937(0)).bit_generator.state)
+
+
+def test_invalid_generator_state_is_an_error() -> None:
+    """A state PCG64 cannot take (out of range) is a MessageError naming the place, not a numpy error."""
+    with pytest.raises(MessageError, match="frame 1: the noise generator state is invalid"):
+        GeneratorState("PCG64", 2**140, 1).generator("frame 1")
+    with pytest.raises(MessageError, match="frame 1: noise generator 'MT19937' is not supported"):
+        GeneratorState("MT19937").generator("frame 1")

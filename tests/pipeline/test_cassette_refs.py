@@ -100,6 +100,11 @@ def test_missing_or_changed_referent_names_channel_and_frame() -> None:
     changed = dataclasses.replace(dets, detections=(dataclasses.replace(dets.detections[0], score=0.5),))
     with pytest.raises(PipelineError, match=r"/perceive/cassette, frame 7: .*SHA-256"):
         Cassette(CassetteMode.REPLAY).load(7, entries, {"/perceive/detections": changed})
+    # in a damaged frame a --skip-damaged replay skips, the entry stays unresolved instead
+    skipping = Cassette(CassetteMode.REPLAY)
+    skipping.load(7, entries, {}, damaged=True)
+    with pytest.raises(PipelineError, match=r"frame 7: .*refers to /perceive/detections.*not resolved"):
+        skipping.call(stage="perceive", frame=7, service="segmenter", request={"f": 7}, live=None)
     # an unresolved reference given up front is never served as an empty response
     rep = Cassette(CassetteMode.REPLAY, entries)
     with pytest.raises(PipelineError, match=r"frame 7: .*refers to /perceive/detections.*not resolved"):

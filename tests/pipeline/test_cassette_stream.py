@@ -92,8 +92,8 @@ def test_a_replay_holds_a_bounded_window_of_entries(
     most: list[int] = [0]
 
     class Watched(Cassette):
-        def load(self, frame: int, entries: Any, referents: Any = None) -> None:
-            super().load(frame, entries, referents)
+        def load(self, frame: int, entries: Any, referents: Any = None, **kw: Any) -> None:
+            super().load(frame, entries, referents, **kw)
             most[0] = max(most[0], self.held())
 
     monkeypatch.setattr(runner_mod, "Cassette", Watched)
