@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 from fslam.errors import ConfigError
 from fslam.perceive import Fault, LlmClient, LlmConfig, SimulatedLlmServer
 from fslam.perceive.errors import PerceiveError
+from fslam.perceive.files_segmenter import FilesConfig
 from fslam.perceive.vision_tagger import (
     VisionTaggerConfig,
     parse_tags_reply,
@@ -149,3 +151,36 @@ def test_parse_keeps_the_best_score_per_label_and_the_cap() -> None:
     }
     got = parse_tags_reply(reply, VOCAB, max_tags=2, min_score=0.0)
     assert (got.tags, got.scores) == (("drawer", "handle"), (0.8, 0.5))
+
+
+def test_the_stage_tags_through_the_vision_endpoint(server: SimulatedLlmServer, tmp_path: Path) -> None:
+    """perceive.tagger = vision_llm: the frame goes to the endpoint, its tags are /perceive/tags (kind real)."""
+    from fslam.log.runinfo import BackendKind
+    from fslam.msgs import CameraIntrinsics, Frame
+    from fslam.pipeline.stage import StageEnv
+    from fslam.pipeline.stages.perceive import PERCEIVE, PerceiveConfig, SegmenterBackend, TaggerBackend
+
+    server.push_faults(
+        Fault(body=_completion(json.dumps({"tags": [{"label": "refrigerator", "score": 0.8}]})))
+    )
+    (tmp_path / "000000.json").write_text(json.dumps({"detections": []}))
+    cfg = PerceiveConfig(
+        tagger=TaggerBackend.VISION_LLM,
+        segmenter=SegmenterBackend.FILES,
+        files=FilesConfig(path=str(tmp_path)),
+        llm=LlmConfig(require_api_key=False),
+        vision_tagger=VisionTaggerConfig(base_url=server.url, model="llava-test", labels=VOCAB),
+    )
+    assert PERCEIVE.backends(cfg)[0] == ("tagger", BackendKind.REAL)
+    rgb = _image()
+    frame = Frame(0, 5, rgb, None, 1000.0, CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0), None)
+    stage = PERCEIVE.factory(cfg, StageEnv(seed=0, live=True))
+    cassette = Cassette(CassetteMode.RECORD)
+    out = stage.step(
+        StageContext(0, 5, {"/sensor": frame}, {}, np.random.default_rng(0), "perceive", cassette)
+    )
+    tags = out["/perceive/tags"]
+    assert (tags.tags, tags.scores, tags.tagger) == (("refrigerator",), (0.8,), "vision_llm")
+    (got,) = server.requests
+    assert got.body["model"] == "llava-test" and got.body["messages"][1]["content"][1]["type"] == "image_url"
+    assert any(e.service == "tagger" and "sha256:" in e.request_json for e in cassette.take("perceive"))
