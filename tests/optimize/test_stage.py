@@ -218,3 +218,30 @@ def test_partial_updates_apply_to_the_ground_truth_backbone(drift_case: tuple) -
     n_kf = len(backbones[1]._kf_world)
     for k in range(n_kf):
         assert np.array_equal(backbones[0].keyframe_pose(k), backbones[1].keyframe_pose(k))
+
+
+def test_no_unverified_candidate_becomes_a_factor(exact_case: tuple) -> None:
+    """A verification that failed (or was refused by the audition) never reaches the gate or the graph,
+    even when its pose would be perfectly consistent; the accepted one next to it does."""
+    _truth, tracks, loops = exact_case
+    q_frame = min(loops)
+    good = loops[q_frame].results[0]
+    bad = Verification(
+        good.kf_query, good.kf_match - 1, False, 100, 10, 0.1, good.T_query_match, "audition", ""
+    )
+    mixed = {q_frame: VerificationResult(q_frame, q_frame * 1000, good.kf_query, (bad, good))}
+    stage = OptimizeStage(OptimizeConfig(), StageEnv(0, False))
+    cassette = Cassette(CassetteMode.REPLAY)
+    decisions, updates = [], []
+    for t in tracks[: q_frame + 1]:
+        inputs: dict[str, object] = {"/track/result": t}
+        if t.frame in mixed:
+            inputs["/loop/verification"] = mixed[t.frame]
+        out = stage.step(
+            StageContext(t.frame, t.stamp_ns, inputs, {}, np.random.default_rng(0), "optimize", cassette)
+        )
+        decisions += [d for s in [out.get("/optimize/loops")] if s is not None for d in s.decisions]
+        updates += [out["/optimize/poses"]] if "/optimize/poses" in out else []
+    assert [(d.kf_query, d.kf_match) for d in decisions] == [(good.kf_query, good.kf_match)]
+    assert stage.graph.n_loops == 1
+    assert updates and updates[-1].loop_pairs.tolist() == [[good.kf_query, good.kf_match]]
