@@ -539,6 +539,8 @@ def run_sweep(
     n_workers = workers or min(2, os.cpu_count() or 1)
 
     def on_counts(c: JobCounts) -> None:
+        if ex_spec.on_counts is not None:
+            ex_spec.on_counts(c)
         if progress is not None:
             progress(c, total)
 

@@ -23,7 +23,7 @@ from typing import Any
 import pytest
 
 from fslam.bench.evaluate import evaluate_run
-from fslam.bench.executor import ExecutorKind, ExecutorSpec, RayExecutor
+from fslam.bench.executor import ExecutorKind, ExecutorSpec, JobCounts, RayExecutor
 from fslam.bench.jobs import cached_recording
 from fslam.bench.suites import BenchError
 from fslam.bench.sweep import SweepReport, SweepSpec, _cell, run_sweep, sweep_table
@@ -206,8 +206,19 @@ def test_outputs_and_the_cache(inputs: dict[str, Any], local: SweepReport) -> No
         assert (local.path / png).stat().st_size > 1000
     with pytest.raises(BenchError, match="pass --force"):
         run_sweep(_spec(inputs), local.path, cache_dir=inputs["tmp"] / "cache", workers=1)
-    again = run_sweep(_spec(inputs), local.path, cache_dir=inputs["tmp"] / "cache", workers=1, force=True)
+    seen: list[JobCounts] = []
+    progress: list[tuple[JobCounts, int]] = []
+    again = run_sweep(
+        _spec(inputs),
+        local.path,
+        cache_dir=inputs["tmp"] / "cache",
+        executor=ExecutorSpec(max_parallel=1, on_counts=seen.append),
+        force=True,
+        progress=lambda c, n: progress.append((c, n)),
+    )
     assert again.results["jobs"]["cached"] == 4
+    assert seen[-1] == JobCounts(submitted=6, running=0, completed=6, failed=2)
+    assert progress[-1] == (seen[-1], 6) and len(progress) == len(seen)
     assert _quality(again) == _quality(local)
 
 
