@@ -4,8 +4,8 @@ It answers text prompts as the reference's two-stage runtime asks them (pipeline
 backbone runs once per frame, then one grounding pass per prompt, each label its own prompt. What one
 pass returns follows the public ``Sam3Processor``:
 
-* the image is resized (bilinear, antialiased) to the model's square input and normalised with mean and
-  std 0.5;
+* the image is resized (bilinear, antialiased, back to 8-bit values) to the model's square input and
+  normalised with mean and std 0.5;
 * the prompt is tokenised and padded to 32 tokens;
 * score = sigmoid(logit) · sigmoid(presence logit); a query is kept when its score is above
   ``perceive.sam3.confidence`` (0.3);
@@ -169,13 +169,19 @@ class Sam3Model:
         size = self._model.config.vision_config.image_size
         return int(size[0] if isinstance(size, (list, tuple)) else size)
 
-    def _pixels(self, rgb: np.ndarray) -> Any:
+    def pixels(self, rgb: np.ndarray) -> Any:
+        """The model input of an H×W×3 uint8 image: 1×3×S×S, resized and normalised as the processor does.
+
+        The processor resizes the uint8 image (bilinear, antialiased) to 8-bit values, then scales by
+        1/255 and normalises with mean and std 0.5; so does this, in float32 with the rounding back to 8 bits.
+        """
         import torch
         from torch.nn import functional
 
         s = self.image_size
-        x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
+        x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float()
         x = functional.interpolate(x, size=(s, s), mode="bilinear", align_corners=False, antialias=True)
+        x = x.round().clamp(0.0, 255.0) / 255.0
         x = (x - 0.5) / 0.5
         return x.to(self._device, dtype=self._model.dtype)
 
@@ -192,7 +198,7 @@ class Sam3Model:
         key = hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest()
         with torch.inference_mode():
             if self._image_key != key:
-                self._vision = self._model.get_vision_features(pixel_values=self._pixels(rgb))
+                self._vision = self._model.get_vision_features(pixel_values=self.pixels(rgb))
                 self._image_key = key
             text = self._tokenizer(
                 [prompt],

@@ -19,7 +19,13 @@ from fslam.errors import ConfigError
 from fslam.external import canonical_json
 from fslam.msgs import DetectionSet, Role, codec_for
 from fslam.perceive.relations2d import PromptSet, Rules2DConfig
-from fslam.perceive.sam3_segmenter import Sam3Model, Sam3SegmenterConfig, model_identity, segment_image
+from fslam.perceive.sam3_segmenter import (
+    PromptAnswer,
+    Sam3Model,
+    Sam3SegmenterConfig,
+    model_identity,
+    segment_image,
+)
 from fslam.pipeline import Cassette, CassetteMode, StageContext
 
 torch = pytest.importorskip("torch", reason="the SAM3 back end needs torch")
@@ -161,18 +167,14 @@ def test_answer_follows_the_processor_formulas(weights: Path) -> None:
     hf = transformers.Sam3Model.from_pretrained(str(weights), local_files_only=True).eval()
     tok = transformers.AutoTokenizer.from_pretrained(str(weights), local_files_only=True)
     text = tok(["drawer"], padding="max_length", max_length=32, return_tensors="pt")
-    pixels = torch.nn.functional.interpolate(
-        torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255.0,
-        size=(28, 28),
-        mode="bilinear",
-        antialias=True,
-    )
     with torch.no_grad():
-        out = hf(pixel_values=(pixels - 0.5) / 0.5, **text)
+        out = hf(pixel_values=model.pixels(rgb), **text)
     expected = (out.pred_logits[0].sigmoid() * out.presence_logits[0].sigmoid()).numpy()
     assert ans.scores.shape == (8,) and ans.masks.shape == (8, 48, 64) and ans.masks.dtype == bool
     np.testing.assert_allclose(ans.scores, expected, rtol=1e-5)
     np.testing.assert_allclose(ans.boxes_xyxy, out.pred_boxes[0].numpy() * [64, 48, 64, 48], rtol=1e-5)
+    probs = torch.nn.functional.interpolate(out.pred_masks.sigmoid(), size=(48, 64), mode="bilinear")[0]
+    assert ans.masks.tolist() == (probs > 0.5).numpy().tolist()
     # the confidence threshold keeps exactly the queries above it
     thr = float(np.median(expected))
     kept = Sam3Model(Sam3SegmenterConfig(model_path=str(weights), confidence=thr)).answer(rgb, "drawer")
@@ -186,9 +188,24 @@ class _Asked(Sam3Model):
         super().__init__(cfg)
         self.asked: list[str] = []
 
-    def answer(self, rgb: np.ndarray, prompt: str):
+    def answer(self, rgb: np.ndarray, prompt: str) -> PromptAnswer:
         self.asked.append(prompt)
         return super().answer(rgb, prompt)
+
+
+def test_pixels_are_the_processors_input(weights: Path) -> None:
+    """A 28×28 square input, (v/255 - 0.5)/0.5 per channel; a left/right split image stays split."""
+    model = Sam3Model(Sam3SegmenterConfig(model_path=str(weights)))
+    flat = np.zeros((48, 64, 3), np.uint8)
+    flat[...] = (0, 51, 255)
+    x = model.pixels(flat)
+    assert tuple(x.shape) == (1, 3, 28, 28)
+    for c, v in enumerate((0, 51, 255)):
+        np.testing.assert_allclose(x[0, c].numpy(), (v / 255 - 0.5) / 0.5, atol=1e-6)
+    split = np.zeros((48, 64, 3), np.uint8)
+    split[:, 32:] = 255
+    y = model.pixels(split)[0, 0].numpy()
+    assert (y[:, :13] == -1.0).all() and (y[:, 15:] == 1.0).all()  # only the columns at the seam blend
 
 
 def test_two_stage_prompt_flow_and_masks_into_the_detection_set(weights: Path) -> None:
