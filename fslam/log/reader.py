@@ -39,6 +39,7 @@ from mcap.records import (
 from mcap.stream_reader import breakup_chunk
 
 from fslam import msgs
+from fslam.log.attachments import unpack as unpack_attachment
 from fslam.log.channels import (
     META_LANE,
     META_PART,
@@ -595,7 +596,7 @@ class LogFile:
                     self._attachments = list(SeekingReader(f).iter_attachments())
             except Exception as exc:  # an attachment index or record that is damaged
                 raise LogError(f"{self.path}: an attachment cannot be read ({exc})") from None
-        return self._attachments
+        return [unpack_attachment(a, self.path) for a in self._attachments]  # as attached (zstd undone)
 
 
 class Log:

@@ -52,6 +52,7 @@ from mcap.records import (
 
 from fslam import __version__
 from fslam.config import check_range, setting
+from fslam.log.attachments import pack as pack_attachment
 from fslam.log.channels import META_LANE, ChannelDef, Codec, ImageFormat, Lane, codec_for_topic
 from fslam.log.errors import LogError, LogExistsError
 from fslam.log.runinfo import END_METADATA, PROFILE, RUN_METADATA, RunInfo
@@ -277,6 +278,7 @@ class _McapFile:
         self.stream.flush()
 
     def add_attachment(self, name: str, media_type: str, data: bytes, log_time: int) -> None:
+        media_type, data = pack_attachment(media_type, data)  # large ground truth: zstd (log/attachments.py)
         offset = self.offset
         Attachment(create_time=0, log_time=log_time, name=name, media_type=media_type, data=data).write(
             self.rb
