@@ -627,11 +627,10 @@ class _FrameGeom:
         return self._box[slots]
 
     def _cam_from_geom(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        kfs = self.idx.kf[slots]
-        M = {-1: self.T_cw}
-        for k in sorted(set(kfs.tolist()) - {-1}):
-            M[k] = self.T_cw @ self.T_wk[k]
-        Ms = np.stack([M[k] for k in kfs.tolist()])
+        # one product per distinct keyframe, gathered per row
+        kfs, inv = np.unique(self.idx.kf[slots], return_inverse=True)
+        M = [self.T_cw if k == -1 else self.T_cw @ self.T_wk[k] for k in kfs.tolist()]
+        Ms = np.stack(M)[inv.reshape(-1)]
         return Ms[:, :3, :3], Ms[:, :3, 3]
 
     def tree(self) -> tuple[cKDTree, np.ndarray]:
@@ -1378,7 +1377,7 @@ def _run(
         surv = fr.role_slots(role, visible=True)
         # beyond the largest possible τ a pair can only fail the distance gate: such nodes stay out of
         # the matrices, but as projectable candidates they still enter the ledger
-        near = (_dist(ob.cen, fr.wc[surv]) <= _reach(role, cfg)).any(axis=0)
+        near = _within(fr, ob.cen, surv, _reach(role, cfg))
         if cfg.ledger_all_projectable and not near.all():
             rest = surv[~near]
             far = sorted(idx.ids[s] for s in rest[~np.isnan(fr.boxes(rest)[:, 0])].tolist())
@@ -1396,6 +1395,30 @@ def _run(
                 blocks.append(b2)
                 _collect(b2, decisions)
     return decisions, blocks
+
+
+_TREE_MIN = 2048  # below this many nodes the dense distance matrix is cheaper than a k-d tree query
+
+
+def _within(fr: _FrameGeom, cen: np.ndarray, slots: np.ndarray, reach: float) -> np.ndarray:
+    """Which of the index rows ``slots`` have a predicted centroid within ``reach`` of a point of ``cen``.
+
+    The dense test ``(_dist(cen, wc) <= reach).any(axis=0)``; on a large map the frame's k-d tree
+    (:meth:`_FrameGeom.tree`) first narrows the rows to those within a slightly larger radius, and the
+    dense test runs on them alone (the same arithmetic per pair, so the same answer).
+    """
+    wc = fr.wc
+    if slots.size < _TREE_MIN or not np.isfinite(cen).all() or not np.isfinite(wc[fr.live]).all():
+        return (_dist(cen, wc[slots]) <= reach).any(axis=0)
+    tree, pool = fr.tree()
+    cand = np.zeros(fr.idx.cap, dtype=bool)
+    for hit in tree.query_ball_point(cen, r=reach * (1.0 + 1e-6) + 1e-9):
+        cand[pool[hit]] = True
+    out = cand[slots]
+    k = np.flatnonzero(out)
+    if k.size:
+        out[k] = (_dist(cen, wc[slots[k]]) <= reach).any(axis=0)
+    return out
 
 
 def _reach(role: Role, cfg: AssocConfig) -> float:

@@ -703,3 +703,34 @@ def test_box_points_helper_fills_the_box() -> None:
     """The builder's grid spans the requested box (a guard on the fixtures above)."""
     p = box_points((1.0, 2.0, 3.0), (0.2, 0.4, 0.6))
     assert np.allclose(p.min(axis=0), [0.9, 1.8, 2.7]) and np.allclose(p.max(axis=0), [1.1, 2.2, 3.3])
+
+
+def test_the_tree_prefilter_of_the_reach_test_keeps_exactly_the_dense_answer() -> None:
+    from types import SimpleNamespace
+
+    from fslam.map.association import _TREE_MIN, _dist, _FrameGeom, _within
+
+    rng = np.random.default_rng(7)
+    n, reach = 3 * _TREE_MIN, 0.8
+    cen = rng.uniform(-4.0, 4.0, size=(30, 3))
+    wc = rng.uniform(-10.0, 10.0, size=(n, 3))
+    # rows on the sphere of radius ``reach`` around an observation, just inside and just outside it
+    direction = rng.normal(size=(60, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    ring = cen[rng.integers(0, len(cen), size=60)]
+    wc[:60] = ring + direction * reach
+    wc[60:120] = ring + direction * np.nextafter(reach, 0.0)
+    wc[120:180] = ring + direction * np.nextafter(reach, 2.0)
+    wc[180:190] = np.nan  # rows without a centroid are not live
+    live = ~np.isnan(wc[:, 0])
+    fr = _FrameGeom.__new__(_FrameGeom)
+    fr.wc, fr.live, fr.idx, fr._tree = wc, live, SimpleNamespace(cap=n), None
+    slots = np.flatnonzero(live)[::-1].copy()  # any order, as the visible rows of a role
+    assert slots.size >= _TREE_MIN  # the tree path
+    want = (_dist(cen, wc[slots]) <= reach).any(axis=0)
+    got = _within(fr, cen, slots, reach)
+    assert got.dtype == bool and np.array_equal(got, want)
+    assert 0 < int(want.sum()) < slots.size
+    # the dense path on a small subset gives the same
+    few = slots[:100]
+    assert np.array_equal(_within(fr, cen, few, reach), want[:100])
