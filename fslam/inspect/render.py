@@ -447,6 +447,7 @@ def loop_renderables(h: LoopHistory) -> list[RenderableType]:
                 "kf",
                 "score",
                 "S_G",
+                "S_F",
                 "S_FT",
                 "verified",
                 "matches",
@@ -473,6 +474,7 @@ def loop_renderables(h: LoopHistory) -> list[RenderableType]:
                 str(c.kf_id),
                 _n(c.score),
                 _n(c.s_g),
+                _n(c.s_f),
                 _n(c.s_ft),
                 verdict,
                 str(v.n_matches) if v else "",
@@ -483,6 +485,38 @@ def loop_renderables(h: LoopHistory) -> list[RenderableType]:
                 _n(g.trans_discrepancy_m) if g else "",
                 _n(g.rot_discrepancy_rad) if g else "",
                 _n(g.path_m, 2) if g else "",
+            )
+        out.append(t.table)
+    if h.topology is not None:
+        tp = h.topology
+        out.append(
+            Text(
+                f"functional-topology retrieval (/loop/topology): skipped, {tp.skipped}"
+                if tp.skipped
+                else f"functional-topology retrieval (/loop/topology): {tp.n_query_graphlets} query graphlets, "
+                f"{tp.n_scored} of {tp.n_keyframes} keyframes scored"
+            )
+        )
+    shown: set[int] = set()
+    for c in h.candidates:
+        if not c.graphlets or c.kf_id in shown:
+            continue
+        shown.add(c.kf_id)
+        t = _table(
+            f"kf {c.kf_id}: best graphlet match h_g of each query graphlet g (w > 0)",
+            ("g", "h_g", "query nodes", "matched nodes", "w", "S_sem", "S_shape", "ψ", "edges kept"),
+        )
+        for g in c.graphlets:
+            t.add_row(
+                str(g.query_graphlet),
+                str(g.match_graphlet),
+                " ".join(g.query_nodes),
+                " ".join(g.match_nodes),
+                _n(g.w),
+                _n(g.s_sem),
+                _n(g.s_shape),
+                _n(g.psi, 2),
+                f"{g.n_preserved}/{g.n_edges}",
             )
         out.append(t.table)
     for v in h.extra_verifications:

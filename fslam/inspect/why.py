@@ -54,6 +54,7 @@ from fslam.msgs import (
     PoseUpdate,
     RemotePosteriorSet,
     Role,
+    TopologyRetrieval,
     TrackingResult,
     VerificationResult,
 )
@@ -96,10 +97,11 @@ CANDIDATES_TOPIC = "/loop/candidates"
 VERIFICATION_TOPIC = "/loop/verification"
 GATE_TOPIC = "/optimize/loops"
 POSES_TOPIC = "/optimize/poses"
+TOPOLOGY_TOPIC = "/loop/topology"
 TRACK_TOPIC = "/track/result"
 
 _NODE_TOPICS = (EVENTS_TOPIC, ASSOCIATION_TOPIC, POSTERIOR_TOPIC, REMOTE_TOPIC, GRAPH_TOPIC)
-_LOOP_TOPICS = (CANDIDATES_TOPIC, VERIFICATION_TOPIC, GATE_TOPIC, POSES_TOPIC)
+_LOOP_TOPICS = (CANDIDATES_TOPIC, VERIFICATION_TOPIC, GATE_TOPIC, POSES_TOPIC, TOPOLOGY_TOPIC)
 _LINEAGE = re.compile(r"^[OCU]-(?P<frame>\d+)-(?P<det>\d+)$")
 
 
@@ -626,6 +628,35 @@ class GateRow:
 
 
 @dataclass(frozen=True)
+class GraphletRow:
+    """The best match h_g in the candidate keyframe of one query graphlet g (``/loop/topology``).
+
+    Attributes:
+        query_graphlet: Index of g in the query's signature.
+        match_graphlet: Index of h_g in the candidate's signature.
+        query_nodes: Node ids of g.
+        match_nodes: The node of h_g matched to each node of g (the best correspondence σ).
+        w: w(g, h_g) = S_sem · S_shape.
+        s_sem: S_sem(g, h_g).
+        s_shape: S_shape(g, h_g).
+        n_edges: Functional edges of the query inside g.
+        n_preserved: Of those, the edges h_g preserves under σ.
+        psi: ψ(g, h_g) (NaN when g has no functional edge).
+    """
+
+    query_graphlet: int
+    match_graphlet: int
+    query_nodes: tuple[str, ...]
+    match_nodes: tuple[str, ...]
+    w: float
+    s_sem: float
+    s_shape: float
+    n_edges: int
+    n_preserved: int
+    psi: float
+
+
+@dataclass(frozen=True)
 class CandidateRow:
     """A loop candidate of the query keyframe with its verification and gate decision.
 
@@ -638,6 +669,10 @@ class CandidateRow:
         rank: Rank within its stream.
         verification: Its verification (None when it was not verified).
         gate: The gate decision (None when it did not reach the gate).
+        s_f: S_F of a topology candidate (NaN for a visual one, and when the log has no
+            ``/loop/topology``).
+        graphlets: A topology candidate's best graphlet matches (those with w > 0), from
+            ``/loop/topology``; empty for a visual candidate.
     """
 
     kf_id: int
@@ -648,6 +683,8 @@ class CandidateRow:
     rank: int
     verification: VerificationRow | None
     gate: GateRow | None
+    s_f: float = math.nan
+    graphlets: tuple[GraphletRow, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -721,6 +758,23 @@ class AsCandidate:
 
 
 @dataclass(frozen=True)
+class TopologySummary:
+    """How the functional-topology retrieval of a query keyframe ran (``/loop/topology``).
+
+    Attributes:
+        n_query_graphlets: Query graphlets compared.
+        n_keyframes: Keyframes in the topology index.
+        n_scored: Keyframes whose scores were computed (the rest were pruned by the inverted index).
+        skipped: Why the retrieval did not run (the deficit gate), '' when it ran.
+    """
+
+    n_query_graphlets: int
+    n_keyframes: int
+    n_scored: int
+    skipped: str
+
+
+@dataclass(frozen=True)
 class LoopHistory:
     """The loop decisions of one query keyframe.
 
@@ -733,6 +787,9 @@ class LoopHistory:
         extra_gates: Gate decisions on pairs that are not among the candidates.
         pose_update: The update its accepted loops produced (None when none was added).
         as_candidate: Where it was a candidate of other queries.
+        topology: The functional-topology retrieval of the query (``/loop/topology``): query
+            graphlets compared, keyframes in the index, keyframes scored, and why it was skipped
+            ('' when it ran); None when the log has none for this keyframe.
     """
 
     log: str
@@ -743,6 +800,7 @@ class LoopHistory:
     extra_gates: tuple[GateRow, ...]
     pose_update: PoseCorrection | None
     as_candidate: tuple[AsCandidate, ...]
+    topology: TopologySummary | None = None
 
     def streams(self) -> dict[str, int]:
         """Candidates per stream."""
@@ -1247,11 +1305,16 @@ def loop_history(log: Log, kf_id: int) -> LoopHistory:
     verifs: list[VerificationResult] = []
     gates: list[LoopGateSet] = []
     updates: list[PoseUpdate] = []
+    topos: list[TopologyRetrieval] = []
     for topic, m in reader.raw(_LOOP_TOPICS):
         msg = reader.decode(topic, m)
-        {CANDIDATES_TOPIC: cands, VERIFICATION_TOPIC: verifs, GATE_TOPIC: gates, POSES_TOPIC: updates}[
-            topic
-        ].append(msg)
+        {
+            CANDIDATES_TOPIC: cands,
+            VERIFICATION_TOPIC: verifs,
+            GATE_TOPIC: gates,
+            POSES_TOPIC: updates,
+            TOPOLOGY_TOPIC: topos,
+        }[topic].append(msg)
     mine = [c for c in cands if c.query_kf == kf_id]
     if not mine:
         queries = sorted({c.query_kf for c in cands})
@@ -1297,9 +1360,40 @@ def loop_history(log: Log, kf_id: int) -> LoopHistory:
     for g in gate_rows:
         gate_by.setdefault(g.kf_match, g)
     order = {s: i for i, s in enumerate(CandidateStream)}
+    topo = next((t for t in topos if t.query_kf == kf_id), None)
+    topo_by = {t.kf_id: t for t in topo.candidates} if topo is not None else {}
+
+    def topo_terms(c: msgs.LoopCandidate) -> tuple[float, tuple[GraphletRow, ...]]:
+        t = topo_by.get(c.kf_id)
+        if c.stream is CandidateStream.VISUAL or t is None:
+            return math.nan, ()
+        return t.s_f, tuple(
+            GraphletRow(
+                g.query_graphlet,
+                g.match_graphlet,
+                tuple(g.query_nodes),
+                tuple(g.match_nodes),
+                g.w,
+                g.s_sem,
+                g.s_shape,
+                g.n_edges,
+                g.n_preserved,
+                g.psi,
+            )
+            for g in t.matches
+        )
+
     rows = tuple(
         CandidateRow(
-            c.kf_id, c.stream, c.score, c.s_g, c.s_ft, c.rank, ver_by.get(c.kf_id), gate_by.get(c.kf_id)
+            c.kf_id,
+            c.stream,
+            c.score,
+            c.s_g,
+            c.s_ft,
+            c.rank,
+            ver_by.get(c.kf_id),
+            gate_by.get(c.kf_id),
+            *topo_terms(c),
         )
         for c in sorted(query.candidates, key=lambda c: (order[c.stream], c.rank, c.kf_id))
     )
@@ -1341,4 +1435,7 @@ def loop_history(log: Log, kf_id: int) -> LoopHistory:
         extra_gates=tuple(g for g in gate_rows if g.kf_match not in listed),
         pose_update=_pose_correction(reader, kf_id, [g for g in gate_rows if g.added], updates),
         as_candidate=tuple(as_candidate),
+        topology=None
+        if topo is None
+        else TopologySummary(topo.n_query_graphlets, topo.n_keyframes, topo.n_scored, topo.skipped),
     )

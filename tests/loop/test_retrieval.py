@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from fslam.loop import BowConfig, BowIndex, LoopError, train_vocabulary
+from fslam.loop.retrieval import train_vocabulary_steps
 
 
 def _noisy(desc: np.ndarray, rng: np.random.Generator, flip: float) -> np.ndarray:
@@ -110,3 +111,69 @@ def test_before_training_and_bad_input() -> None:
     with pytest.raises(LoopError, match="keyframe 3 descriptors must be N×32 uint8"):
         index.add(3, np.zeros((10, 32), dtype=np.float32))
     assert index.reloc_candidates(np.zeros((0, 32), dtype=np.uint8), 3) == []
+
+
+def test_stepped_training_gives_the_same_tree_in_bounded_units() -> None:
+    """train_vocabulary_steps returns train_vocabulary's tree in many units, each bounded by a chunk of
+    2,048 descriptors (8 bit-sum passes each in a majority vote) or one seeding pass over the node."""
+    desc = np.concatenate(_places(12, 400, seed=11))  # 4,800 descriptors: several assignment chunks
+    kw = {"branching": 6, "depth": 3, "iterations": 5, "min_node_size": 10}
+    once = train_vocabulary(desc, rng=np.random.default_rng(3), **kw)
+    steps = train_vocabulary_steps(desc, rng=np.random.default_rng(3), **kw)
+    costs = []
+    while True:
+        try:
+            costs.append(next(steps))
+        except StopIteration as done:
+            stepped = done.value
+            break
+    assert len(costs) > 100 and max(costs) <= max(2048 * 8, len(desc))
+    for a, b in zip(once[0] + once[1], stepped[0] + stepped[1], strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_retraining_is_spread_over_keyframes_while_the_old_vocabulary_answers() -> None:
+    """A training runs over several adds; until it ends the previous vocabulary (none, for the first)
+    answers queries, and the tree it puts in use is the one a blocking training on the same keyframes
+    builds."""
+    places = _places(60, 300, seed=12)
+    blocking = BowIndex(BowConfig(retrain_budget_per_keyframe=0))
+    for k in range(8):
+        blocking.add(k, places[k])
+    first = blocking.vocabulary  # trained at once on keyframes 0..7
+    assert first is not None
+    spread = BowIndex(BowConfig(retrain_budget_per_keyframe=1_000_000))
+    k, pending = 0, 0
+    while spread.n_trainings == 0:
+        assert k < len(places), "the first training never ended"
+        spread.add(k, places[k])
+        if spread.training_pending:
+            pending += 1
+            assert spread.vocabulary is None and spread.query(places[k]) == ()
+        k += 1
+    assert pending >= 2
+    vocab = spread.vocabulary
+    assert vocab is not None
+    for a, b in zip(first.centers + first.valid, vocab.centers + vocab.valid, strict=True):
+        np.testing.assert_array_equal(a, b)
+    while not spread.training_pending:  # the next retraining starts (at 16 keyframes)
+        spread.add(k, places[k])
+        k += 1
+    spread.add(k, places[k])
+    assert spread.training_pending and spread.vocabulary is vocab
+    assert spread.query(places[3], query_kf_id=k + 1)[0].kf_id == 3
+
+
+def test_spread_retraining_is_deterministic_and_budget_zero_trains_at_once() -> None:
+    """Same keyframes, same budget → same candidates; with budget 0 every training ends where it starts."""
+    places = _places(40, 300, seed=13)
+    runs = []
+    for _ in range(2):
+        index = BowIndex(BowConfig(retrain_budget_per_keyframe=150_000))
+        runs.append([[(c.kf_id, c.score) for c in index.query_and_add(k, d)] for k, d in enumerate(places)])
+    assert runs[0] == runs[1]
+    blocking = BowIndex(BowConfig(retrain_budget_per_keyframe=0))
+    for k, desc in enumerate(places):
+        blocking.add(k, desc)
+        assert not blocking.training_pending
+    assert blocking.n_trainings == 3  # at 8, 16 and 32 keyframes

@@ -126,7 +126,7 @@ def test_relocalises_through_retrieval_after_losing_track(room: tuple) -> None:
     scene = make_room(seed=0)
     poses = [f.T_world_cam for f in frames[:6]]
     poses += [make_T(exp_so3(np.array([0.0, 0.12 + 0.07 * k, 0.0])), poses[-1][:3, 3]) for k in range(18)]
-    bow = BowIndex(BowConfig(train_after_keyframes=3, temporal_gap=0))
+    bow = BowIndex(BowConfig(train_after_keyframes=3, temporal_gap=0, retrain_budget_per_keyframe=0))
     tracker = RgbdTracker(camera, RgbdTrackerConfig(match_frac_thresh=0.6), reloc_source=bow)
     for i, T in enumerate(poses):
         f = render_box_room(T, camera, scene)
