@@ -16,6 +16,7 @@ from fslam.sources.synthetic.vocab import SceneType
 __all__ = [
     "PRESETS",
     "SyntheticConfig",
+    "aliased",
     "bathroom",
     "bedroom",
     "dense",
@@ -67,6 +68,33 @@ def repetitive() -> SyntheticConfig:
         ),
         trajectory=TrajectoryConfig(num_frames=700, revisits=3, revisit_view=RevisitView.DIFFERENT),
         render=RenderConfig(),
+        seed=1,
+    )
+
+
+def aliased() -> SyntheticConfig:
+    """A U-shaped kitchen of identical cabinets on three walls, revisited five times from another side.
+
+    The repetitive kitchen with a third run of the same cabinets along the west wall, 320×240, 450
+    frames: every place has look-alikes on the other walls, and each of the first five viewpoints is
+    seen again at the end from 40° around and 0.3 m higher. Appearance-based retrieval ranks the
+    look-alikes seen head-on above the true place seen from the side (docs/loop.md measures by how much),
+    while the mapper's persistent nodes, and so the functional topology, belong to the true place.
+    """
+    return SyntheticConfig(
+        scene=SceneConfig(
+            scene_type=SceneType.KITCHEN,
+            room_size_m=(5.4, 4.2, 2.6),
+            identical_cabinets=True,
+            opposite_run=True,
+            west_run=True,
+            texture_poor_walls=True,
+            pictures=0,
+            clutter=0.0,
+            knob_fraction=0.0,
+        ),
+        trajectory=TrajectoryConfig(num_frames=450, revisits=5, revisit_view=RevisitView.DIFFERENT),
+        render=RenderConfig(width=320, height=240),
         seed=1,
     )
 
@@ -149,6 +177,7 @@ def tiny() -> SyntheticConfig:
 PRESETS: dict[str, Callable[[], SyntheticConfig]] = {
     "kitchen": kitchen,
     "repetitive": repetitive,
+    "aliased": aliased,
     "dense": dense,
     "bathroom": bathroom,
     "livingroom": livingroom,

@@ -12,6 +12,7 @@ from fslam.sources.synthetic.render import Renderer
 STRIDE = {
     "kitchen": 10,
     "repetitive": 10,
+    "aliased": 8,
     "dense": 5,
     "bathroom": 8,
     "livingroom": 8,
