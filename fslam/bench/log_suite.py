@@ -513,8 +513,9 @@ def log_bytes(path: Path) -> dict[str, Any]:
     ``zstd_kb_per_frame`` (the group's messages compressed on their own, in bulk-chunk-sized runs at
     the writer's zstd level). Chunks mix a lane's channels, so the groups' compressed sizes are an
     attribution, not an exact split of the file; their sum is close to the file's chunk bytes.
-    Frames are counted by ``/source/frame`` ticks. ``attachments_mb`` is the attachments' data (the
-    config and the source's ground truth, written once per run), part of the file but of no group.
+    Frames are counted by ``/source/frame`` ticks. ``attachments_mb`` is the attachments' data as
+    stored (the config and the source's ground truth, written once per run; large ones compressed),
+    part of the file but of no group; ``attachments_uncompressed_mb`` their size as attached.
     """
     import zstandard
 
@@ -541,13 +542,18 @@ def log_bytes(path: Path) -> dict[str, Any]:
             packed[g] = packed.get(g, 0) + len(z.compress(b"".join(rest)))
     n = max(frames, 1)
     size = path.stat().st_size
+    from mcap.reader import SeekingReader
+
+    with open(path, "rb") as f:  # the attachments as stored (large ones zstd-compressed)
+        stored = sum(len(a.data) for a in SeekingReader(f).iter_attachments())
     attached = sum(len(a.data) for a in lf.attachments())
     return {
         "frames": frames,
         "file_mb": size / 1e6,
         "file_mb_per_frame": size / n / 1e6,
-        "attachments_mb": attached / 1e6,
-        "frames_mb_per_frame": (size - attached) / n / 1e6,
+        "attachments_mb": stored / 1e6,
+        "attachments_uncompressed_mb": attached / 1e6,
+        "frames_mb_per_frame": (size - stored) / n / 1e6,
         "groups": {
             g: {
                 "payload_kb_per_frame": payload.get(g, 0) / n / 1e3,
@@ -843,7 +849,13 @@ def _bytes_markdown(r: dict[str, Any]) -> str:
             "",
             f"`synthetic-kitchen` (640×480), {kb['frames']} frames, default settings: "
             f"**{kb['file_mb_per_frame']:.3f} MB per frame** ({kb['file_mb']:.1f} MB, of which "
-            f"{kb['attachments_mb']:.1f} MB attachments written once per run; without them "
+            f"{kb['attachments_mb']:.1f} MB attachments written once per run"
+            + (
+                f" ({kb['attachments_uncompressed_mb']:.1f} MB uncompressed)"
+                if "attachments_uncompressed_mb" in kb
+                else ""
+            )
+            + "; without them "
             f"{kb.get('frames_mb_per_frame', kb['file_mb_per_frame']):.3f} MB per frame). Per channel group: the "
             "message bytes before chunk compression, and the group's messages compressed on their own "
             "(zstd, writer level, bulk-chunk-sized runs), an attribution of the file's bytes.",

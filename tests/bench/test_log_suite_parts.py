@@ -52,3 +52,24 @@ def test_unknown_part_is_refused(tmp_path: Path) -> None:
     """A part the log suite does not have is a BenchError naming the choices."""
     with pytest.raises(BenchError, match="all, bytes"):
         run_suite("log", tmp_path, part="speed")
+
+
+def test_log_bytes_counts_attachments_as_stored(tmp_path: Path) -> None:
+    """A compressed attachment counts with its stored size; the per-frame size without it is the rest."""
+    from fslam import msgs
+    from fslam.log import LogWriter
+    from tests.log.helpers import run_info
+
+    big = json.dumps([{"id": i, "label": "knob"} for i in range(30_000)]).encode()
+    path = tmp_path / "a.mcap"
+    w = LogWriter(path, run_info())
+    w.add_attachment("gt/ann.json", "application/json", big)
+    for i in range(4):
+        w.write("/source/frame", msgs.FrameTick(i, 1000 + i), stage="source")
+        w.end_frame(i)
+    w.close()
+    out = log_suite.log_bytes(path)
+    assert out["attachments_uncompressed_mb"] == pytest.approx(len(big) / 1e6)
+    assert 0 < out["attachments_mb"] < out["attachments_uncompressed_mb"] / 5
+    size = path.stat().st_size
+    assert out["frames_mb_per_frame"] == pytest.approx((size - out["attachments_mb"] * 1e6) / 4 / 1e6)
