@@ -229,6 +229,12 @@ class LocalExecutor(JobExecutor):
             self._count_finished(fut)
         self._notify()
 
+    def describe(self) -> str:
+        """One line: the pool or this process."""
+        if self.parallel <= 1:
+            return "this process (local, one job at a time)"
+        return f"a local pool of {self.parallel} worker processes"
+
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         """Stop the worker processes (``cancel_futures``: drop the jobs not started)."""
         self._inner.shutdown(wait=wait, cancel_futures=cancel_futures)
@@ -276,8 +282,9 @@ class RayExecutor(JobExecutor):
                     )
             except Exception as exc:
                 where = spec.address or "a local Ray instance"
+                hint = ' (--dashboard needs pip install "ray[default]")' if spec.dashboard else ""
                 raise ExecutorError(
-                    f"ray: cannot start or reach {where}: {type(exc).__name__}: {exc}"
+                    f"ray: cannot start or reach {where}: {type(exc).__name__}: {exc}{hint}"
                 ) from None
             self._started_ray = True
         cpus = int(ray.cluster_resources().get("CPU", 0)) or 1

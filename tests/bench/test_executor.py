@@ -122,6 +122,16 @@ def test_cli_unknown_executor_is_a_usage_error(tmp_path: Path, cli: Callable[...
     assert "local or ray" in r.stderr
 
 
+def test_bench_suites_without_jobs_refuse_executor_options(
+    tmp_path: Path, cli: Callable[..., CliResult]
+) -> None:
+    """``fslam bench log --max-parallel 3``: the log suite runs no jobs, so the option is an error naming it."""
+    r = cli("bench", "log", "--out", tmp_path, "--max-parallel", "3")
+    assert r.exit_code == 1
+    assert "--max-parallel" in r.stderr and "not for this one" in r.stderr
+    assert not (tmp_path / "log").exists()
+
+
 def test_recipes_take_several_values() -> None:
     """``--recipes A B`` spreads to one option per value, up to the next option or a ``.mcap`` log."""
     from fslam.cli import _spread_greedy
