@@ -755,7 +755,7 @@ def _run_bytes(out_dir: Path, *, quick: bool, say: Callable[[str], None]) -> Pat
     kb = results["kitchen_bytes"]
     say(f"kitchen log ({kb['frames']} frames): {kb['file_mb_per_frame']:.3f} MB/frame")
     config = {**previous.get("config", {}), "part": "bytes", "quick": quick, "kitchen_frames": kitchen_frames}
-    if previous.get("environment"):
+    if previous.get("environment") and "kept_from" not in config:  # kept twice: still the first run's
         config["kept_from"] = previous["environment"]
     return write_results(out_dir, "log", results, _markdown(results, kept="write" in results), config=config)
 

@@ -46,6 +46,9 @@ def test_bytes_part_keeps_the_other_sections(tmp_path: Path, monkeypatch: pytest
     assert got["config"]["part"] == "bytes" and got["config"]["kept_from"] == earlier_env
     readme = (out / "README.md").read_text()
     assert "**0.300 MB per frame**" in readme and "without them 0.200 MB per frame" in readme
+    # a second bytes run keeps pointing at the run that measured the kept sections
+    run_suite("log", tmp_path, part="bytes", force=True)
+    assert json.loads((out / "results.json").read_text())["config"]["kept_from"] == earlier_env
 
 
 def test_unknown_part_is_refused(tmp_path: Path) -> None:
