@@ -1048,7 +1048,9 @@ _ADDRESS_HELP = (
     "--executor ray: the cluster to join: auto (this machine's `ray start` cluster) or ray://host:port; "
     "empty (default): start Ray on this machine for the run."
 )
-_MAX_PARALLEL_HELP = "Jobs at a time (0: 2 local workers, or every CPU of the Ray cluster)."
+_MAX_PARALLEL_HELP = (
+    "Jobs at a time (0: the suite's workers for bench, 2 for sweep, or every CPU of the Ray cluster)."
+)
 _DASHBOARD_HELP = "--executor ray without --address: start Ray's dashboard on 127.0.0.1 (off by default)."
 
 
