@@ -627,10 +627,17 @@ class _FrameGeom:
         return self._box[slots]
 
     def _cam_from_geom(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # one product per distinct keyframe, gathered per row
-        kfs, inv = np.unique(self.idx.kf[slots], return_inverse=True)
-        M = [self.T_cw if k == -1 else self.T_cw @ self.T_wk[k] for k in kfs.tolist()]
-        Ms = np.stack(M)[inv.reshape(-1)]
+        # one product per distinct keyframe, gathered per row (by index on many rows: the same matrices)
+        kfs = self.idx.kf[slots]
+        if kfs.size <= 64:
+            M = {-1: self.T_cw}
+            for k in sorted(set(kfs.tolist()) - {-1}):
+                M[k] = self.T_cw @ self.T_wk[k]
+            Ms = np.stack([M[k] for k in kfs.tolist()])
+        else:
+            uniq, inv = np.unique(kfs, return_inverse=True)
+            Ms = np.stack([self.T_cw if k == -1 else self.T_cw @ self.T_wk[k] for k in uniq.tolist()])
+            Ms = Ms[inv.reshape(-1)]
         return Ms[:, :3, :3], Ms[:, :3, 3]
 
     def tree(self) -> tuple[cKDTree, np.ndarray]:

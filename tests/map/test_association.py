@@ -734,3 +734,28 @@ def test_the_tree_prefilter_of_the_reach_test_keeps_exactly_the_dense_answer() -
     # the dense path on a small subset gives the same
     few = slots[:100]
     assert np.array_equal(_within(fr, cen, few, reach), want[:100])
+
+
+@pytest.mark.parametrize("n", [5, 64, 65, 500])
+def test_camera_from_geometry_is_the_per_row_product(n: int) -> None:
+    from types import SimpleNamespace
+
+    from fslam.map.association import _FrameGeom
+
+    rng = np.random.default_rng(n)
+    T_wk = {}
+    for k in range(12):
+        T = np.eye(4)
+        T[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        T[:3, 3] = rng.normal(size=3)
+        T_wk[k] = T
+    T_cw = np.linalg.inv(T_wk[3])
+    kf = rng.integers(-1, 12, size=2 * n)  # -1: world-frame geometry
+    fr = _FrameGeom.__new__(_FrameGeom)
+    fr.idx, fr.T_wk, fr.T_cw = SimpleNamespace(kf=kf), T_wk, T_cw
+    slots = rng.permutation(2 * n)[:n]
+    R, t = fr._cam_from_geom(slots)
+    for row, s in enumerate(slots.tolist()):
+        k = int(kf[s])
+        want = T_cw if k < 0 else T_cw @ T_wk[k]
+        assert np.array_equal(R[row], want[:3, :3]) and np.array_equal(t[row], want[:3, 3])
