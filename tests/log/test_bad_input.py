@@ -80,12 +80,13 @@ def test_newer_schema_version_is_refused(
     tr = msgs.TrackingResult(
         0, 1000, 0, 0, True, np.eye(4), np.eye(4), msgs.TrackStatus.OK, 0, 0, 1.0, -1, ""
     )
+    current = msgs_base._VERSIONS[msgs.TrackingResult]
     with monkeypatch.context() as m:
         m.setitem(msgs_base._VERSIONS, msgs.TrackingResult, 99)
         path = write_log(tmp_path / "new.mcap", [("/sensor", frame(0, rng)), ("/track/result", tr)])
     log = open_log(path)  # opening and listing still work
     assert any(c.schema_version == 99 for c in log.channels())
-    with pytest.raises(SchemaVersionError, match=r"/track/result.*v99.*up to v1"):
+    with pytest.raises(SchemaVersionError, match=rf"/track/result.*v99.*up to v{current}\b"):
         log.read_topic("/track/result")
     r = cli("info", path)
     assert r.exit_code == 0 and "99" in r.stdout
