@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from fslam.msgs import LoopCandidates, LoopGateSet, PoseUpdate, VerificationResult
+    from fslam.msgs import LoopCandidates, LoopGateSet, PoseUpdate, TopologyRetrieval, VerificationResult
     from fslam.viz.columns import Columns
     from fslam.viz.trajectories import DisplayFrame, PoseBook
 
@@ -32,23 +32,54 @@ def _streams(streams: tuple[Any, ...]) -> str:
 
 
 def loop_markdown(
-    f: int, cands: LoopCandidates | None, ver: VerificationResult | None, gate: LoopGateSet | None
+    f: int,
+    cands: LoopCandidates | None,
+    ver: VerificationResult | None,
+    gate: LoopGateSet | None,
+    topo: TopologyRetrieval | None = None,
 ) -> str:
-    """The frame's loop decisions as markdown tables."""
-    q = next((m.query_kf for m in (cands, ver) if m is not None), None)
+    """The frame's loop decisions as markdown tables (with ``/loop/topology``: S_F and graphlet matches)."""
+    q = next((m.query_kf for m in (cands, ver, topo) if m is not None), None)
     lines = [f"## Loop, frame {f}" + (f", query keyframe {q}" if q is not None else ""), ""]
+    by_kf = {t.kf_id: t for t in topo.candidates} if topo is not None else {}
     if cands is not None and cands.candidates:
         lines += [
             "### Candidates",
             "",
-            "| stream | kf | score | S_G | S_FT | rank |",
-            "|---|---|---|---|---|---|",
+            "| stream | kf | score | S_G | S_F | S_FT | rank |",
+            "|---|---|---|---|---|---|---|",
         ]
         for c in cands.candidates:
+            t = by_kf.get(c.kf_id) if c.stream.value != "visual" else None
+            s_f = f"{t.s_f:.3f}" if t is not None else "—"
             lines.append(
-                f"| {c.stream.value} | {c.kf_id} | {c.score:.4f} | {c.s_g:.3f} | {c.s_ft:.3f} | {c.rank} |"
+                f"| {c.stream.value} | {c.kf_id} | {c.score:.4f} | {c.s_g:.3f} | {s_f} | {c.s_ft:.3f} | {c.rank} |"
             )
         lines.append("")
+    if topo is not None:
+        lines.append(
+            f"Functional-topology retrieval skipped: {topo.skipped}"
+            if topo.skipped
+            else f"Functional-topology retrieval: {topo.n_query_graphlets} query graphlets, "
+            f"{topo.n_scored} of {topo.n_keyframes} keyframes scored."
+        )
+        lines.append("")
+        for t in topo.candidates:
+            if not t.matches:
+                continue
+            lines += [
+                f"### Graphlet matches, kf {t.kf_id} ({_streams(t.streams)}; verification: {t.verification})",
+                "",
+                "| g | h_g | query nodes | matched nodes | w | S_sem | S_shape | ψ |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
+            for g in t.matches:
+                psi = f"{g.psi:.2f}" if g.n_edges else "—"
+                lines.append(
+                    f"| {g.query_graphlet} | {g.match_graphlet} | {' '.join(g.query_nodes)} "
+                    f"| {' '.join(g.match_nodes)} | {g.w:.3f} | {g.s_sem:.3f} | {g.s_shape:.3f} | {psi} |"
+                )
+            lines.append("")
     if ver is not None and ver.results:
         lines += [
             "### Verification",
@@ -130,6 +161,7 @@ class LoopPanel:
         cands = m.get("/loop/candidates")
         ver = m.get("/loop/verification")
         gate = m.get("/optimize/loops")
+        topo = m.get("/loop/topology")
         base = f"{self.prefix}/world/loops/candidates"
         if cands is None and ver is None and gate is None:
             if self._shown:
@@ -157,7 +189,7 @@ class LoopPanel:
         self._shown = True
         rec.log(
             f"{self.prefix}/decisions/loop",
-            rr.TextDocument(loop_markdown(f, cands, ver, gate), media_type="text/markdown"),
+            rr.TextDocument(loop_markdown(f, cands, ver, gate, topo), media_type="text/markdown"),
         )
         if cands is not None and cands.candidates:
             text = ", ".join(f"kf {c.kf_id} {c.stream.value} {c.score:.3f}" for c in cands.candidates)

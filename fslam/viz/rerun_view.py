@@ -48,6 +48,7 @@ _TOPICS = (
     "/map/graph",
     "/loop/candidates",
     "/loop/verification",
+    "/loop/topology",
     "/optimize/poses",
     "/optimize/loops",
 )

@@ -85,6 +85,38 @@ def test_replay_writes_topology_candidates_with_their_stream(functional_log: Pat
         assert list(v.streams) == sorted(set(v.streams), key=list(CandidateStream).index) and v.streams
 
 
+def test_why_and_view_show_s_f_and_the_graphlet_matches_of_topology_candidates(functional_log: Path) -> None:
+    """fslam why's loop history and fslam view's loop panel carry, per topology candidate, S_F and the
+    best graphlet match of every query graphlet, as /loop/topology logged them; visual rows have none."""
+    from fslam.inspect.why import loop_history
+    from fslam.viz.loops import loop_markdown
+
+    log = open_log(functional_log)
+    topo = {m.query_kf: m for m in log.read_topic("/loop/topology")}
+    q = next(q for q, m in sorted(topo.items()) if any(t.matches for t in m.candidates))
+    h = loop_history(log, q)
+    assert h.topology is not None and h.topology.n_scored == topo[q].n_scored
+    by_kf = {t.kf_id: t for t in topo[q].candidates}
+    rows = [c for c in h.candidates if c.stream is not VISUAL]
+    assert rows and all(np.isnan(c.s_f) and not c.graphlets for c in h.candidates if c.stream is VISUAL)
+    for c in rows:
+        t = by_kf[c.kf_id]
+        assert c.s_f == t.s_f and len(c.graphlets) == len(t.matches)
+        for g, m in zip(c.graphlets, t.matches, strict=True):
+            assert (g.query_nodes, g.match_nodes, g.w, g.psi if m.n_edges else 0.0) == (
+                tuple(m.query_nodes),
+                tuple(m.match_nodes),
+                m.w,
+                m.psi if m.n_edges else 0.0,
+            )
+    frame = topo[q].frame
+    cands = next(m for m in log.read_topic("/loop/candidates") if m.query_kf == q)
+    md = loop_markdown(frame, cands, None, None, topo[q])
+    t = next(t for t in topo[q].candidates if t.matches)
+    assert f"| {t.s_f:.3f} |" in md and f"### Graphlet matches, kf {t.kf_id}" in md
+    assert " ".join(t.matches[0].match_nodes) in md
+
+
 def test_no_unverified_candidate_becomes_a_factor(functional_log: Path) -> None:
     """Every loop factor of the pose graph and every gate decision has a passing verification."""
     log = open_log(functional_log)
@@ -177,11 +209,13 @@ def test_without_a_map_stage_the_visual_stream_runs_alone(tmp_path: Path) -> Non
 
 
 def test_stream_fields_are_appended_and_v1_payloads_decode() -> None:
-    """The streams fields come last (v2), so a v1 payload, which lacks them, decodes with no streams."""
-    assert schema_version(VerificationResult) == 2 and schema_version(LoopGateSet) == 2
+    """The streams fields follow every v1 field (v2; later versions append after them), so a v1 payload,
+    which lacks them, decodes with no streams."""
+    assert schema_version(VerificationResult) >= 2 and schema_version(LoopGateSet) >= 2
     for cls in (Verification, LoopGateDecision):
         fields = codec_for(cls).pb_cls.DESCRIPTOR.fields
-        assert fields[-1].name == "streams" and fields[-1].number == len(fields)
+        i = [f.name for f in fields].index("streams")
+        assert fields[i].number == i + 1 and all(f.number > i + 1 for f in fields[i + 1 :])
     v1 = Verification(3, 0, True, 50, 45, 0.9, np.eye(4), "accepted", "45 inliers")  # what a v1 log holds
     data = codec_for(VerificationResult).encode(VerificationResult(7, 70, 3, (v1,)))
     back = codec_for(VerificationResult).decode(data)
@@ -195,3 +229,32 @@ def test_stream_fields_are_appended_and_v1_payloads_decode() -> None:
         VISUAL,
         FT,
     )
+
+
+def test_loop_recall_counts_what_the_log_holds(functional_log: Path) -> None:
+    """fslam.loop.bench.loop_recall: with no overlap needed every pair ≥ the gap is a revisit, with an
+    impossible overlap none is; the counts then equal those read directly from the log, and requiring
+    more overlap never adds revisit queries."""
+    from fslam.loop.bench import loop_recall
+
+    log = open_log(functional_log)
+    kfs = sorted(f.kf_id for f in log.read_topic("/track/features"))
+    cands = [(m.query_kf, c) for m in log.read_topic("/loop/candidates") for c in m.candidates]
+    accepted = [v for m in log.read_topic("/loop/verification") for v in m.results if v.accepted]
+    every = loop_recall(str(functional_log), min_overlap=0.0)
+    assert every.n_keyframes == len(kfs) and every.n_revisit_queries == sum(1 for k in kfs if k >= 10)
+    for s in CandidateStream:
+        if s is CandidateStream.FUNCTIONAL:
+            continue
+        mine = [(q, c) for q, c in cands if c.stream is s]
+        assert every.proposed[s.value] == len(mine)
+        assert every.proposed_wrong[s.value] == sum(1 for q, c in mine if q - c.kf_id < 10)
+        found = {v.kf_query for v in accepted if s in v.streams and v.kf_query - v.kf_match >= 10}
+        assert every.found[s.value] == len(found)
+    none = loop_recall(str(functional_log), min_overlap=1.01)
+    assert none.n_revisit_queries == 0 and not any(none.found.values())
+    for s in (VISUAL, OT, FT):
+        assert none.verified_wrong[s.value] == sum(1 for v in accepted if s in v.streams)
+    some = loop_recall(str(functional_log))
+    assert none.n_revisit_queries <= some.n_revisit_queries <= every.n_revisit_queries
+    assert some.gate_added[0] + some.gate_added[1] == every.gate_added[0] + every.gate_added[1]
