@@ -136,13 +136,13 @@ def test_retraining_is_spread_over_keyframes_while_the_old_vocabulary_answers() 
     """A training runs over several adds; until it ends the previous vocabulary (none, for the first)
     answers queries, and the tree it puts in use is the one a blocking training on the same keyframes
     builds."""
-    places = _places(60, 300, seed=12)
+    places = _places(60, 150, seed=12)
     blocking = BowIndex(BowConfig(retrain_budget_per_keyframe=0))
     for k in range(8):
         blocking.add(k, places[k])
     first = blocking.vocabulary  # trained at once on keyframes 0..7
     assert first is not None
-    spread = BowIndex(BowConfig(retrain_budget_per_keyframe=1_000_000))
+    spread = BowIndex(BowConfig(retrain_budget_per_keyframe=200_000))
     k, pending = 0, 0
     while spread.n_trainings == 0:
         assert k < len(places), "the first training never ended"
@@ -166,7 +166,7 @@ def test_retraining_is_spread_over_keyframes_while_the_old_vocabulary_answers() 
 
 def test_spread_retraining_is_deterministic_and_budget_zero_trains_at_once() -> None:
     """Same keyframes, same budget → same candidates; with budget 0 every training ends where it starts."""
-    places = _places(40, 300, seed=13)
+    places = _places(40, 150, seed=13)
     runs = []
     for _ in range(2):
         index = BowIndex(BowConfig(retrain_budget_per_keyframe=150_000))

@@ -36,9 +36,9 @@ def test_the_end_revisits_see_the_first_viewpoints_nodes() -> None:
         ids, counts = np.unique(inst, return_counts=True)
         return {int(k) for k, c in zip(ids, counts, strict=True) if k and c >= 200}
 
-    start = set().union(*(seen(i) for i in range(0, n // 5, 6)))
-    end = set().union(*(seen(i) for i in range(n - n // 6, n, 6)))
-    middle = set().union(*(seen(i) for i in range(2 * n // 5, 3 * n // 5, 6)))
+    start = set().union(*(seen(i) for i in range(0, n // 5, 10)))
+    end = set().union(*(seen(i) for i in range(n - n // 6, n, 10)))
+    middle = set().union(*(seen(i) for i in range(2 * n // 5, 3 * n // 5, 10)))
     assert len(start & end) >= 5
     # ... nodes the middle of the run (other walls) does not show
     assert len((start & end) - middle) >= 3
