@@ -28,7 +28,9 @@ def pack(media_type: str, data: bytes) -> tuple[str, bytes]:
     """``(media type, data)`` to store: compressed when the attachment is large and shrinks by a tenth."""
     if len(data) < _MIN_BYTES or media_type.endswith(COMPRESSED):
         return media_type, data
-    packed = zstandard.ZstdCompressor(level=_LEVEL, write_content_size=True).compress(data)
+    packed = zstandard.ZstdCompressor(level=_LEVEL, write_checksum=True, write_content_size=True).compress(
+        data
+    )
     if len(packed) > 0.9 * len(data):
         return media_type, data
     return media_type + COMPRESSED, packed

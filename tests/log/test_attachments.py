@@ -60,3 +60,15 @@ def test_damaged_compressed_attachment_names_file_and_attachment(tmp_path: Path)
     path = _write(tmp_path / "a.mcap", [("gt/ann.json", "application/json" + COMPRESSED, b"not zstd at all")])
     with pytest.raises(LogError, match=r"a\.mcap: attachment gt/ann\.json is damaged"):
         open_log(path).attachments()
+
+
+def test_flipped_byte_in_a_compressed_attachment_is_detected(tmp_path: Path) -> None:
+    """The zstd frame's checksum catches a changed byte: an error, never silently different ground truth."""
+    from fslam.log.attachments import pack
+
+    media, packed = pack("application/json", BIG)
+    bad = bytearray(packed)
+    bad[len(bad) // 2] ^= 0x40
+    path = _write(tmp_path / "a.mcap", [("gt/ann.json", media, bytes(bad))])
+    with pytest.raises(LogError, match=r"attachment gt/ann\.json is damaged"):
+        open_log(path).attachments()
