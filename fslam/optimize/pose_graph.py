@@ -54,12 +54,13 @@ class RobustKernel(enum.StrEnum):
 
 
 class Solver(enum.StrEnum):
-    """Solver: batch Levenberg-Marquardt, batch GNC, or incremental ISAM2."""
+    """Solver: batch Levenberg-Marquardt, batch GNC, incremental ISAM2, or LM over a bounded window."""
 
     LM = "lm"
     GNC_TLS = "gnc_tls"
     GNC_GM = "gnc_gm"
     ISAM2 = "isam2"
+    WINDOW = "window"
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,9 @@ class PoseGraphConfig:
         0.01, "ISAM2: relinearise variables whose update exceeds this."
     )
     isam2_extra_updates: int = setting(2, "ISAM2: extra update iterations after a step that adds loops.")
+    window_margin_keyframes: int = setting(
+        20, "window: keyframes added before the oldest keyframe of a new factor that are re-solved too."
+    )
 
     def __post_init__(self) -> None:
         for name in (
@@ -113,6 +117,7 @@ class PoseGraphConfig:
         check_range("optimize.gnc_inlier_probability", self.gnc_inlier_probability, lo=0.5, hi=0.999999)
         check_range("optimize.loop_reject_weight", self.loop_reject_weight, lo=0.0, hi=1.0)
         check_range("optimize.max_iterations", self.max_iterations, lo=1)
+        check_range("optimize.window_margin_keyframes", self.window_margin_keyframes, lo=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,6 +244,7 @@ class PoseGraph:
         self._buf_T = np.zeros((0, 4, 4))
         self._buf_s = np.zeros(0)
         self._rows_ascending = True
+        self._order_row: dict[int, int] = {}
         self._max_row_kf = -1
         self._init_order: list[int] = []
         self._n_init_seen = 0
@@ -383,6 +389,8 @@ class PoseGraph:
         self._n_loops_at_opt = len(self._loops)
         if self.config.solver is Solver.ISAM2 and not (chain_only and last is not None):
             return self._isam2_step(est, loops_added=len(self._loops) > n_loops_before)
+        if self.config.solver is Solver.WINDOW and not (chain_only and last is not None):
+            return self._window_step(est)
         if chain_only and last is not None:
             # Each new keyframe hangs on one odometry factor: composing it has zero residual and
             # leaves the optimum of the rest unchanged.
@@ -493,6 +501,74 @@ class PoseGraph:
         reports = self._reports(self._values, touched_loops)
         ids, T_all, s_all = self._rows_result()
         res = PoseGraphResult(ids, T_all, s_all, reports, iterations, error_before, error_after, tuple(moved))
+        self._last = res
+        return res
+
+    def _window_step(self, est: dict[int, tuple[np.ndarray, float]]) -> PoseGraphResult:
+        """LM over a bounded window: the keyframes from ``window_margin_keyframes`` before the oldest
+        keyframe of a factor added since the last solve up to the newest are free; keyframes outside it
+        that share a factor with it are held by a tight prior at their current estimate (and are not
+        read back). Cost and moved set follow the window, not the graph."""
+        c = self.config
+        assert self._values is not None
+        f0, f1 = self._n_factors_in_isam, int(self._graph.size())
+        self._n_factors_in_isam = f1
+        order_row = self._order_row
+        for k in self._init_order[len(order_row) :]:
+            order_row[k] = len(order_row)
+        new_kfs = {k for f in range(f0, f1) for k in self._factor_kfs[f]}
+        lo = max(0, min(order_row[k] for k in new_kfs) - c.window_margin_keyframes) if new_kfs else 0
+        free = self._init_order[lo:]
+        free_set = set(free)
+        factors = sorted({f for k in free for f in self._factors_of.get(k, ())})
+        sub = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        held: set[int] = set()
+        for f in factors:
+            sub.add(self._graph.at(f))
+            held.update(k for k in self._factor_kfs[f] if k not in free_set)
+        for k in free:
+            values.insert(X(k), self._values.atSimilarity3(X(k)) if self._sim else self._values.atPose3(X(k)))
+        dim = 7 if self._sim else 6
+        hold = self._noise(np.full(dim, 1e-6))
+        for k in sorted(held):
+            v = self._values.atSimilarity3(X(k)) if self._sim else self._values.atPose3(X(k))
+            values.insert(X(k), v)
+            sub.add(
+                gtsam.PriorFactorSimilarity3(X(k), v, hold)
+                if self._sim
+                else gtsam.PriorFactorPose3(X(k), v, hold)
+            )
+        error_before = float(sub.error(values))
+        opt = gtsam.LevenbergMarquardtOptimizer(sub, values, self._lm_params())
+        result = opt.optimize()
+        error_after = float(sub.error(result))
+        moved = []
+        for k in free:
+            v = result.atSimilarity3(X(k)) if self._sim else result.atPose3(X(k))
+            T, sc = _from_gtsam(v)
+            old = est.get(k)
+            if k not in self._row or old is None or not (np.array_equal(old[0], T) and old[1] == sc):
+                moved.append(k)
+            est[k] = (T, sc)
+            self._values.update(X(k), v)
+        self._estimate = est
+        self._set_rows(free, est)
+        kernel = self._kernel()
+        touched_loops = set()
+        for f in factors:
+            li = self._loop_of_factor.get(f)
+            if li is None:
+                continue
+            touched_loops.add(li)
+            if kernel is not None:
+                d = float(np.sqrt(2.0 * self._loop_base[li].error(self._values)))
+                self._weights[li] = float(kernel.weight(d))  # type: ignore[attr-defined]
+        reports = self._reports(self._values, touched_loops)
+        ids, T_all, s_all = self._rows_result()
+        res = PoseGraphResult(
+            ids, T_all, s_all, reports, int(opt.iterations()), error_before, error_after, tuple(sorted(moved))
+        )
         self._last = res
         return res
 
@@ -662,7 +738,7 @@ class PoseGraph:
 
     def _kernel(self) -> object | None:
         c = self.config
-        if c.solver not in (Solver.LM, Solver.ISAM2) or c.loop_kernel is RobustKernel.NONE:
+        if c.solver not in (Solver.LM, Solver.ISAM2, Solver.WINDOW) or c.loop_kernel is RobustKernel.NONE:
             return None
         m = gtsam.noiseModel.mEstimator
         factories = {

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import pytest
 
 from fslam.config import ConfigError
 from fslam.geom import Sim3, exp_se3, make_T
-from fslam.optimize import OptimizeError, PoseGraph, PoseGraphConfig, RobustKernel, Solver
+from fslam.optimize import OptimizeError, PoseGraph, PoseGraphConfig, PoseGraphResult, RobustKernel, Solver
 from fslam.optimize.bench import bench_pose_graph
 from fslam.optimize.synthetic import SyntheticPoseGraph, synthetic_pose_graph
 
@@ -207,3 +210,54 @@ def test_bench_pose_graph_reports_per_keyframe_cost() -> None:
     assert b.n_keyframes == 100 and b.n_loops == 3
     assert 0.0 < b.ms_per_keyframe < b.ms_batch_cold * 10
     assert b.ate_after_m < b.ate_before_m
+
+
+def _online(
+    case: SyntheticPoseGraph, cfg: PoseGraphConfig, check: Callable[[int, PoseGraphResult], None]
+) -> PoseGraphResult:
+    g = PoseGraph(cfg)
+    loops_at = {b: (a, b, T) for a, b, T in case.loops}
+    for k in range(len(case.T_world_kf)):
+        T = case.T_world_kf[0] if k == 0 else g.pose_estimate(k - 1) @ case.odometry[k - 1]
+        g.add_keyframe(k, T)
+        if k:
+            g.add_odometry(k - 1, k, case.odometry[k - 1])
+        if k in loops_at:
+            g.add_loop(*loops_at[k])
+        res = g.optimize()
+        check(k, res)
+    return res
+
+
+def test_window_solver_is_bounded_and_trades_far_corrections(case: SyntheticPoseGraph) -> None:
+    """The window solver only moves keyframes inside its window: from ``window_margin_keyframes``
+    before the oldest keyframe of a factor since the last solve (the loop's older end, or the odometry
+    hanging on the last solve's newest keyframe); older ones keep their estimate bit for bit, and the
+    first solve covers the whole graph. With a margin that spans the loops (100 keyframes) it ends
+    within 2 cm RMSE / 5 cm per keyframe of the batch LM solution; a 10-keyframe margin leaves the far
+    corrections out (worse, by less than 30 % here)."""
+    batch = _graph(case).optimize()
+    loops_at = {b: a for a, b, _ in case.loops}
+    state: dict[str, Any] = {"prev": None, "last": None}
+
+    def check(k: int, res: PoseGraphResult) -> None:
+        prev, last = state["prev"], state["last"]
+        if k in loops_at and last is not None:
+            lo = min(loops_at[k], last) - 10
+            assert res.moved and min(res.moved) >= lo
+            assert np.array_equal(res.T_world_kf[:lo], prev.T_world_kf[:lo])
+            assert not np.array_equal(res.T_world_kf[: len(prev.kf_ids)], prev.T_world_kf)
+        if k in loops_at:
+            state["last"] = k
+        state["prev"] = res
+
+    narrow = _online(case, PoseGraphConfig(solver=Solver.WINDOW, window_margin_keyframes=10), check)
+    wide = _online(
+        case, PoseGraphConfig(solver=Solver.WINDOW, window_margin_keyframes=100), lambda k, r: None
+    )
+    assert _rmse(wide.T_world_kf, case) == pytest.approx(_rmse(batch.T_world_kf, case), abs=0.02)
+    np.testing.assert_allclose(wide.T_world_kf[:, :3, 3], batch.T_world_kf[:, :3, 3], atol=0.05)
+    assert (
+        _rmse(batch.T_world_kf, case) < _rmse(narrow.T_world_kf, case) < 1.3 * _rmse(batch.T_world_kf, case)
+    )
+    assert all(lp.accepted for lp in wide.loops)
