@@ -15,7 +15,9 @@ keyframes added since the last solver run go into gtsam's ISAM2, which re-elimin
 the Bayes tree they touch; the estimates, errors and loop weights are then refreshed only for the
 keyframes whose estimate moved, so a step costs what the loop touches, not the size of the graph
 (``docs/optimize.md``). The batch solvers re-optimise the whole graph (warm started from the
-previous solution). When the only change since the last call is new keyframes each attached by a
+previous solution); ``Solver.WINDOW`` re-solves with LM only the keyframes from
+``window_margin_keyframes`` before the oldest keyframe of a new factor, holding the rest (bounded cost,
+far corrections left out). When the only change since the last call is new keyframes each attached by a
 single odometry factor, the optimum is known in closed form (the new poses are the composition of
 the odometry, nothing else moves) and no solver runs; ISAM2 receives those factors with the next
 step that needs the solver. Every loop factor reports a weight in [0, 1]: the GNC weight, or the
@@ -69,7 +71,8 @@ class PoseGraphConfig:
 
     similarity: bool = setting(False, "Optimise Sim(3) keyframe poses (scale-drifting backbones).")
     solver: Solver = setting(
-        Solver.ISAM2, "Solver: isam2 (incremental), lm (batch), or gnc_tls / gnc_gm (batch GNC)."
+        Solver.ISAM2,
+        "Solver: isam2 (incremental), lm (batch), gnc_tls / gnc_gm (batch GNC), or window (bounded LM).",
     )
     loop_kernel: RobustKernel = setting(RobustKernel.HUBER, "Robust kernel on loop factors (lm and isam2).")
     kernel_k: float = setting(
