@@ -65,7 +65,7 @@ class BowConfig:
     retrain_max_keyframes: int = setting(256, "No retraining beyond this many keyframes.")
     max_train_descriptors: int = setting(20000, "Descriptors sampled (deterministically) for training.")
     retrain_budget_per_keyframe: int = setting(
-        500_000,
+        300_000,
         "Training work per added keyframe (descriptor-centre comparisons, ~30 ns each); 0 = train at once.",
     )
     top_k: int = setting(8, "Candidates returned per query (reference retrieval.k = 8).")
