@@ -1387,7 +1387,7 @@ def _run(
         near = _within(fr, ob.cen, surv, _reach(role, cfg))
         if cfg.ledger_all_projectable and not near.all():
             rest = surv[~near]
-            far = sorted(idx.ids[s] for s in rest[~np.isnan(fr.boxes(rest)[:, 0])].tolist())
+            far = sorted(map(idx.ids.__getitem__, rest[~np.isnan(fr.boxes(rest)[:, 0])].tolist()))
             for fo in rfos:
                 decisions[int(_obs(fo).det_id)].competitors.append(far)
         cols = _cols(fr, fr.sort_slots(surv[near]))

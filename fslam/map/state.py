@@ -76,7 +76,7 @@ class PairLedger(dict[tuple[str, str], int]):
     def codes(self, node_ids: list[str]) -> np.ndarray:
         """Integer codes of node ids (int64; new ids get the next codes)."""
         get = self.__dict__.setdefault("_code", {}).get
-        out = [get(n) for n in node_ids]
+        out = list(map(get, node_ids))
         if None in out:
             out = [self._code_of(n) for n in node_ids]
         return np.array(out, dtype=np.int64)
