@@ -55,7 +55,13 @@ from fslam.pipeline.stages.lift import LIFT
 from fslam.pipeline.stages.map import MAP, POSES_TOPIC
 from tests.conftest import REPO, CliResult
 
-SETTINGS = ['track.backbone="ground_truth"']
+# The ground-truth backbone with drift, so that the end-of-orbit loop genuinely corrects the keyframes (an exact
+# trajectory is left where it is by the loop, since the odometry information is then tight).
+SETTINGS = [
+    'track.backbone="ground_truth"',
+    "track.ground_truth.drift_trans_per_m=0.02",
+    "track.ground_truth.drift_rot_rad_per_m=0.01",
+]
 LIFT_TOPICS = ("/lift/observations",)
 MAP_TOPICS = (
     "/map/association",
@@ -93,7 +99,7 @@ def _record(out: Path, sets: list[str]) -> Path:
 
 @pytest.fixture(scope="module")
 def main_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """synthetic-tiny with the ground-truth backbone, 24 frames."""
+    """synthetic-tiny with the drifting ground-truth backbone, 24 frames."""
     return _record(tmp_path_factory.mktemp("mapper") / "run.mcap", SETTINGS)
 
 
