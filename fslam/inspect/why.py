@@ -717,7 +717,8 @@ class PoseCorrection:
         error_after: Graph error after.
         factors: The query's loop factors.
         kf_shift_m: How far the update moved the query keyframe (from the previous update's pose, or its
-            tracking pose); NaN when the update does not cover it.
+            tracking pose); 0 when a changed-keyframes update leaves it out because an earlier update
+            holds it unchanged; NaN when no update holds it.
         kf_shift_rad: The rotation of that move.
     """
 
@@ -1265,6 +1266,9 @@ def _pose_correction(
         factors.append(LoopFactor(pair[0], pair[1], w, weight(last, pair)))
     after = _pose_of(up, kf)
     before = next((p for u in reversed(updates[:idx]) if (p := _pose_of(u, kf)) is not None), None)
+    if after is None and before is not None:
+        # A changed-keyframes update (PoseUpdate v2) leaves out a keyframe whose pose did not change.
+        after = before
     if after is not None and before is None and reader.has(TRACK_TOPIC):
         for t in reader.read(TRACK_TOPIC):
             tr: TrackingResult = t

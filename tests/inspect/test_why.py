@@ -648,6 +648,46 @@ def test_loop_candidates_verification_gate_and_pose_update(hand_log: Path) -> No
     assert p.kf_shift_m == pytest.approx(0.1) and p.kf_shift_rad == pytest.approx(0.0, abs=1e-9)
 
 
+def test_pose_correction_of_a_keyframe_left_out_of_a_changed_keyframes_update() -> None:
+    """A v2 update holds only the keyframes that changed: a query keyframe it leaves out kept the pose of the
+    earlier update that holds it, so its shift is exactly 0 (and NaN only when no update holds it)."""
+    from fslam.inspect.why import GateRow, _pose_correction
+
+    T_first = np.stack([np.eye(4)] * 2)
+    T_first[:, 0, 3] = [0.0, 1.0]
+    first = msgs.PoseUpdate(
+        2, _stamp(2), 3, (0, 1), T_first, np.ones(2), 0, np.zeros((0, 2), np.int64), np.zeros(0), 1, 0.0, 0.0
+    )
+    T_loop = np.eye(4)[None].copy()
+    T_loop[0, 0, 3] = 0.05  # only keyframe 0 moves; keyframe 1 is left out, unchanged
+    loop = msgs.PoseUpdate(
+        6,
+        _stamp(6),
+        7,
+        (0,),
+        T_loop,
+        np.ones(1),
+        1,
+        np.array([[1, 0]], np.int64),
+        np.array([1.0]),
+        3,
+        1.0,
+        0.1,
+    )
+    added = [GateRow(6, 1, 0, True, "added", 0.0, 0.0, 1.0)]
+
+    class NoTrack:
+        def has(self, topic: str) -> bool:
+            return False
+
+    p1 = _pose_correction(NoTrack(), 1, added, [first, loop])  # type: ignore[arg-type]
+    assert p1 is not None and (p1.kf_shift_m, p1.kf_shift_rad) == (0.0, 0.0)
+    p0 = _pose_correction(NoTrack(), 0, added, [first, loop])  # type: ignore[arg-type]
+    assert p0 is not None and p0.kf_shift_m == pytest.approx(0.05)
+    p5 = _pose_correction(NoTrack(), 5, added, [first, loop])  # type: ignore[arg-type]
+    assert p5 is not None and math.isnan(p5.kf_shift_m)
+
+
 def test_loop_without_candidates_as_candidate_and_unknown(hand_log: Path) -> None:
     """Keyframe 0 had no candidates but was one of keyframes 1 and 3; keyframe 9 was never a query."""
     log = open_log(hand_log)
