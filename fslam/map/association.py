@@ -574,8 +574,9 @@ class _FrameGeom:
         if self.kfs.size:
             Ts = np.stack([self.T_wk[int(k)] for k in self.kfs.tolist()])
             pos = np.searchsorted(self.kfs, idx.kf[anch])
-            self.wc[anch] = _apply(Ts[pos, :3, :3], Ts[pos, :3, 3], idx.cen[anch])
-            rad_w[anch] = idx.rad[anch] * _max_col_norm(Ts[pos, :3, :3])
+            Rs = Ts[:, :3, :3]
+            self.wc[anch] = _apply(Rs[pos], Ts[pos, :3, 3], idx.cen[anch])
+            rad_w[anch] = idx.rad[anch] * _max_col_norm(Rs)[pos]  # per keyframe, then per row: the same norms
         self.live = live
         # exact cull: a sphere wholly outside one frustum half-space has no projected box
         cc = _apply(self.T_cw[:3, :3], self.T_cw[:3, 3], np.where(live[:, None], self.wc, 0.0))
@@ -652,8 +653,10 @@ class _FrameGeom:
         if self._c_labels is None:
             # the index holds every node (its role fixed at birth); labels and counts are read live
             nodes, ids = self.state.nodes, self.idx.ids
-            carriers = [nodes[ids[s]] for s in np.flatnonzero(self.idx.role == _ROLE_CODE[Role.C]).tolist()]
-            self._c_labels = {t.label for t in carriers if t.role is Role.C and t.obs_count > 0}
+            slots = np.flatnonzero(self.idx.role == _ROLE_CODE[Role.C]).tolist()
+            carrier = Role.C
+            carriers = map(nodes.__getitem__, map(ids.__getitem__, slots))
+            self._c_labels = {t.label for t in carriers if t.role is carrier and t.obs_count > 0}
         return self._c_labels
 
 
