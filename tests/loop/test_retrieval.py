@@ -65,7 +65,7 @@ def test_revisited_place_is_the_top_candidate() -> None:
     assert cands[0].score > 2.0 * (cands[1].score if len(cands) > 1 else 0.0)
     assert all(0.0 < c.score <= 1.0 for c in cands)
     assert [c.score for c in cands] == sorted((c.score for c in cands), reverse=True)
-    assert index.n_trainings >= 2  # trained at 8 keyframes, grown at 16
+    assert index.n_trainings >= 1  # trained from 8 keyframes on (growth: the retraining tests below)
 
 
 def test_query_excludes_itself_neighbours_and_weak_scores() -> None:
