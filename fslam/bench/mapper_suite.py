@@ -918,6 +918,14 @@ def _speed_markdown(speed: Mapping[str, Any], cfg: SpeedConfig) -> list[str]:
     ]
 
 
+def _variants_part1_ran(spec: SuiteSpec, results: Mapping[str, Any]) -> SuiteSpec:
+    """The suite without the variants that part 1's results lack (added to the suite file since part 1
+    ran: they have no rows until part 1 is rerun); unchanged when the results name no variant."""
+    ran = {name for sec in results.get("summary", {}).values() if isinstance(sec, dict) for name in sec}
+    keep = tuple(v for v in spec.variants if v.name in ran)
+    return dataclasses.replace(spec, variants=keep) if ran and keep != spec.variants else spec
+
+
 def _previous_part1(out_dir: Path) -> dict[str, Any]:
     """Part 1's results from an earlier run's ``results.json`` (``--part speed``)."""
     import json
@@ -976,6 +984,7 @@ def run(
     t0 = time.perf_counter()
     if part == "speed":
         results = _previous_part1(Path(out_dir))
+        spec = _variants_part1_ran(spec, results)
     else:
         report = run_benchmark(
             spec, Path(out_dir), cache_dir=cache, say=say, progress=progress, executor=executor
