@@ -977,7 +977,7 @@ def bench(
         str,
         typer.Option(
             "--part",
-            help="mapper only: all; quality (part 1 alone); speed (part 2 alone, keeping part 1 of the results.json in --out; needs --force).",
+            help="mapper: all; quality (part 1 alone); speed (part 2 alone, keeping part 1 of the results.json in --out; needs --force). log: all; bytes (the log bytes alone, keeping the other sections). Other suites: all.",
         ),
     ] = "all",
     force: Annotated[
@@ -1177,17 +1177,21 @@ def sweep(
     """Replay and evaluate every log × recipe: one table with a row per log, a column group per recipe and
     the deltas against the first recipe (README.md, results.json, plots in --out; docs/sweep.md).
 
-    A failed job is a marked cell and a line under "Failed jobs", not an error. An existing,
-    non-empty --out is only overwritten with --force.
+    A failed job is a marked cell and a line under "Failed jobs": the sweep goes on, writes the table and
+    exits 1 (0 when every job ran). A log path that does not exist is refused before anything runs
+    (exit 2). An existing, non-empty --out is only overwritten with --force.
 
     [bold]Examples[/]
 
-      fslam sweep runs/*.mcap --recipes paper-exact rt-variant --out /tmp/sweep
+      fslam sweep seed0.mcap seed1.mcap --recipes paper-exact rt-variant --out sweep
 
-      fslam sweep a.mcap b.mcap --recipes R1.toml R2.toml --set map.assoc.w_penalty=0 --out /tmp/sweep
+      fslam sweep a.mcap b.mcap --recipes paper-exact --set map.assoc.w_penalty=0 --out sweep
 
-      fslam sweep /shared/logs/*.mcap --recipes R1.toml R2.toml --executor ray --address auto --out /shared/sweep
+      fslam sweep /shared/logs/*.mcap --recipes paper-exact rt-variant --executor ray --address auto --out /shared/sweep
     """
+    missing = next((p for p in logs if not p.is_file()), None)
+    if missing is not None:
+        raise _fail(FslamError(f"{missing}: no such log file"), 2)
     from fslam.bench.executor import ExecutorUnavailableError
     from fslam.bench.sweep import SweepSpec, run_sweep
 
@@ -1214,6 +1218,8 @@ def sweep(
         raise _fail(exc) from None
     jobs = report.results["jobs"]
     out.print(f"{jobs['ok']} of {jobs['total']} jobs ok, {jobs['failed']} failed; results in {report.path}")
+    if jobs["failed"]:
+        raise typer.Exit(1)
 
 
 def main() -> None:

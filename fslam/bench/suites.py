@@ -155,8 +155,8 @@ def run_suite(
 ) -> Path:
     """Run a suite (registered, or a suite TOML by name or path) and write its results under ``out_dir``.
 
-    ``part`` selects a part of a suite that has parts (``mapper``: all, quality, speed); other suites
-    take only ``all``. ``executor`` (an :class:`~fslam.bench.executor.ExecutorSpec`) says where the jobs
+    ``part`` selects a part of a suite that has parts (``mapper``: all, quality, speed; ``log``: all,
+    bytes); other suites take only ``all``. ``executor`` (an :class:`~fslam.bench.executor.ExecutorSpec`) says where the jobs
     of the suites built on the harness run (TOML suites, ``synthetic``, ``quick``, ``mapper``).
 
     Raises:
@@ -171,7 +171,9 @@ def run_suite(
         fn = getattr(importlib.import_module(module), func)
         params = inspect.signature(fn).parameters
     if part != "all" and "part" not in params:
-        raise BenchError(f"bench {Path(name).stem}: --part {part} is for the mapper suite only")
+        raise BenchError(
+            f"bench {Path(name).stem}: --part {part}: this suite has no parts (the mapper and log suites do)"
+        )
     if fn is not None and executor is not None and "executor" not in params:
         from fslam.bench.executor import ExecutorSpec
 

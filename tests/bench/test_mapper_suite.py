@@ -160,7 +160,9 @@ def test_suite_file_and_registry() -> None:
     assert SUITES["mapper"] == "fslam.bench.mapper_suite:run"
     full, quick = load_suite("mapper"), load_suite("mapper", quick=True)
     assert [p.name for p in full.presets] == ["kitchen", "bathroom", "livingroom", "bedroom", "dense"]
-    assert full.seeds == (0, 1, 2) and len(full.variants) == 15
+    assert full.seeds == (0, 1, 2) and len(full.variants) == 18
+    names = {v.name for v in full.variants}
+    assert {"gt/functional-loop", "mild/functional-loop", "strong/functional-loop"} <= names
     assert {v.from_stage for v in full.variants} == {"track"}
     assert len(quick.presets) < len(full.presets) and len(quick.variants) < len(full.variants)
     assert full.graph_per_preset and "graph.openfungraph.node_ks=[1,3,10]" in full.eval_sets
@@ -198,5 +200,7 @@ def test_part_speed_needs_part_one(tmp_path: Path) -> None:
         mapper_suite.run(tmp_path, part="fast")
     from fslam.bench.suites import run_suite
 
-    with pytest.raises(BenchError, match="--part speed is for the mapper suite only"):
+    with pytest.raises(BenchError, match="--part speed: this suite has no parts"):
+        run_suite("geometry", tmp_path, part="speed")
+    with pytest.raises(BenchError, match="part 'speed' is not one of all, bytes"):
         run_suite("log", tmp_path, part="speed")

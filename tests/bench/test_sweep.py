@@ -240,12 +240,31 @@ def test_cli_sweep(inputs: dict[str, Any], local: SweepReport, cli: Callable[...
         "--max-parallel",
         "1",
     )
-    assert r.exit_code == 0, r.stderr
+    assert r.exit_code == 1, r.stderr  # the failed jobs are reported in the table, and in the exit code
     assert "4 of 6 jobs ok, 2 failed" in r.stdout
     res = json.loads((out / "results.json").read_text())["results"]
     assert res["jobs"]["cached"] == 4
     assert sweep_table(res) == sweep_table(local.results)
     assert cli("sweep", *inputs["logs"], "--recipes", *inputs["recipes"], "--out", out).exit_code == 1
+    ok = cli(
+        "sweep",
+        *inputs["logs"],
+        "--recipes",
+        *inputs["recipes"],
+        "--out",
+        inputs["tmp"] / "cli-ok",
+        "--cache",
+        inputs["tmp"] / "cache",
+        "--evaluations",
+        ",".join(EVALS),
+        "--max-parallel",
+        "1",
+    )
+    assert ok.exit_code == 0 and "4 of 4 jobs ok, 0 failed" in ok.stdout, ok.stderr
+    gone = inputs["tmp"] / "no-such.mcap"
+    r = cli("sweep", gone, "--recipes", *inputs["recipes"], "--out", inputs["tmp"] / "cli-gone")
+    assert r.exit_code == 2 and f"{gone}: no such log file" in r.stderr
+    assert not (inputs["tmp"] / "cli-gone").exists()
 
 
 # -- on a local Ray cluster ---------------------------------------------------------------------------

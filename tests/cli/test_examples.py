@@ -36,6 +36,7 @@ SKIPPED_COMMANDS = {
 SKIPPED_OPTIONS = {
     "--serve": "--serve runs the web viewer until Ctrl-C",
     "--spawn": "--spawn opens the native viewer",
+    "--address": "--address needs a running Ray cluster",
 }
 #: Commands after the fslam command of an example that are not run: a pager and the rerun viewer.
 NOT_RUN_TAILS = {"less", "rerun"}
