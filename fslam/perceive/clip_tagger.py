@@ -38,12 +38,11 @@ from fslam.perceive.errors import PerceiveError
 from fslam.perceive.knowledge import KNOWLEDGE
 from fslam.perceive.labels import normalize_label
 from fslam.perceive.local_model import (
+    LocalWeights,
     check_device,
     import_optional,
     resolve_identity,
     torch_device,
-    weights_fingerprint,
-    weights_folder,
 )
 
 __all__ = [
@@ -128,7 +127,7 @@ def select_tags(
     return tuple(vocabulary[i] for i in kept), tuple(float(scores[i]) for i in kept)
 
 
-class ClipModel:
+class ClipModel(LocalWeights):
     """A CLIP checkpoint scoring images against a fixed vocabulary.
 
     The weights load on the first :meth:`scores` (``local_files_only``, nothing downloaded).
@@ -138,23 +137,16 @@ class ClipModel:
     """
 
     def __init__(self, cfg: ClipTaggerConfig) -> None:
+        super().__init__(cfg.model_path, f"{CONFIG_PREFIX}.model_path")
         self.cfg = cfg
         self.vocabulary = cfg.vocabulary()
         self._model: Any = None
         self._processor: Any = None
         self._text: Any = None
         self._device: Any = None
-        self._fingerprint: str | None = None
-
-    def fingerprint(self) -> str:
-        """The weights folder's fingerprint, computed once (raises the missing-weights ConfigError)."""
-        if self._fingerprint is None:
-            folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
-            self._fingerprint = weights_fingerprint(folder)
-        return self._fingerprint
 
     def _load(self) -> None:
-        folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
+        folder = self.weights_folder()
         transformers = import_optional("transformers", "pip install 'fslam[models]'", "perceive.tagger")
         import torch
 

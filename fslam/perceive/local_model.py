@@ -28,6 +28,7 @@ from fslam.perceive.errors import PerceiveError
 
 __all__ = [
     "IDENTITY_MEDIA_TYPE",
+    "LocalWeights",
     "check_device",
     "import_optional",
     "resolve_identity",
@@ -87,6 +88,30 @@ def weights_fingerprint(folder: Path) -> str:
     )
     blob = canonical_json({"config": config, "files": listing})
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+class LocalWeights:
+    """A model whose weights lie in a local folder named by a config key; its fingerprint is computed once.
+
+    Args:
+        model_path: The configured folder.
+        key: The dotted config key that names it, for the one-line errors.
+    """
+
+    def __init__(self, model_path: str, key: str) -> None:
+        self._model_path = model_path
+        self._key = key
+        self._fingerprint: str | None = None
+
+    def weights_folder(self) -> Path:
+        """The checked weights folder (raises the missing-weights ConfigError naming the key)."""
+        return weights_folder(self._model_path, self._key)
+
+    def fingerprint(self) -> str:
+        """The weights folder's fingerprint, computed once (raises the missing-weights ConfigError)."""
+        if self._fingerprint is None:
+            self._fingerprint = weights_fingerprint(self.weights_folder())
+        return self._fingerprint
 
 
 def resolve_identity(

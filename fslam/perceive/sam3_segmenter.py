@@ -40,12 +40,11 @@ from fslam.external import CallServer, ExternalCallError
 from fslam.msgs.base import Role
 from fslam.perceive.errors import PerceiveError
 from fslam.perceive.local_model import (
+    LocalWeights,
     check_device,
     import_optional,
     resolve_identity,
     torch_device,
-    weights_fingerprint,
-    weights_folder,
 )
 from fslam.perceive.relations2d import Det2D, PromptSet, Rules2DConfig
 from fslam.perceive.two_stage import RawDetection, TwoStageResult, run_two_stage
@@ -118,7 +117,7 @@ class PromptAnswer:
     masks: np.ndarray
 
 
-class Sam3Model:
+class Sam3Model(LocalWeights):
     """A SAM3 checkpoint answering one text prompt at a time on one image.
 
     The weights load on the first :meth:`answer` (``local_files_only``, nothing downloaded); the image
@@ -129,23 +128,16 @@ class Sam3Model:
     """
 
     def __init__(self, cfg: Sam3SegmenterConfig) -> None:
+        super().__init__(cfg.model_path, f"{CONFIG_PREFIX}.model_path")
         self.cfg = cfg
         self._model: Any = None
         self._tokenizer: Any = None
         self._device: Any = None
         self._image_key: str | None = None
         self._vision: Any = None
-        self._fingerprint: str | None = None
-
-    def fingerprint(self) -> str:
-        """The weights folder's fingerprint, computed once (raises the missing-weights ConfigError)."""
-        if self._fingerprint is None:
-            folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
-            self._fingerprint = weights_fingerprint(folder)
-        return self._fingerprint
 
     def _load(self) -> None:
-        folder = weights_folder(self.cfg.model_path, f"{CONFIG_PREFIX}.model_path")
+        folder = self.weights_folder()
         transformers = import_optional("transformers", "pip install 'fslam[models]'", "perceive.segmenter")
         import torch
 
