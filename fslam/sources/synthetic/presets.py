@@ -4,7 +4,7 @@ and a tiny one."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from fslam.config import setting
 from fslam.sources.synthetic.errors import SyntheticError
@@ -81,21 +81,12 @@ def aliased() -> SyntheticConfig:
     look-alikes seen head-on above the true place seen from the side (docs/loop.md measures by how much),
     while the mapper's persistent nodes, and so the functional topology, belong to the true place.
     """
-    return SyntheticConfig(
-        scene=SceneConfig(
-            scene_type=SceneType.KITCHEN,
-            room_size_m=(5.4, 4.2, 2.6),
-            identical_cabinets=True,
-            opposite_run=True,
-            west_run=True,
-            texture_poor_walls=True,
-            pictures=0,
-            clutter=0.0,
-            knob_fraction=0.0,
-        ),
-        trajectory=TrajectoryConfig(num_frames=450, revisits=5, revisit_view=RevisitView.DIFFERENT),
+    base = repetitive()
+    return replace(
+        base,
+        scene=replace(base.scene, west_run=True),
+        trajectory=replace(base.trajectory, num_frames=450, revisits=5),
         render=RenderConfig(width=320, height=240),
-        seed=1,
     )
 
 
