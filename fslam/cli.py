@@ -1189,15 +1189,16 @@ def sweep(
 
       fslam sweep /shared/logs/*.mcap --recipes paper-exact rt-variant --executor ray --address auto --out /shared/sweep
     """
-    missing = next((p for p in logs if not p.is_file()), None)
-    if missing is not None:
-        raise _fail(FslamError(f"{missing}: no such log file"), 2)
-    from fslam.bench.executor import ExecutorUnavailableError
+    from fslam.bench.executor import ExecutorUnavailableError, ensure_available
     from fslam.bench.sweep import SweepSpec, run_sweep
 
     try:
         with _job_progress("sweep") as (update, on_counts):
             ex = _executor_spec(executor, address, max_parallel, dashboard, on_counts)
+            ensure_available(ex)
+            missing = next((p for p in logs if not p.is_file()), None)
+            if missing is not None:
+                raise _fail(FslamError(f"{missing}: no such log file"), 2)
             spec = SweepSpec(
                 logs=tuple(str(p) for p in logs),
                 recipes=tuple(recipes),
