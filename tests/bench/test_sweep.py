@@ -14,7 +14,6 @@ import os
 import shutil
 import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -302,14 +301,17 @@ def test_ray_sweep_gives_the_local_table(
 
 
 def _die_once(marker: str, fn: Callable[[dict[str, Any]], Any], task: dict[str, Any]) -> Any:
-    """The job, but on its first attempt its worker process is SIGKILLed while the job runs."""
+    """The job, but on its first attempt its worker process is SIGKILLed while it holds the job.
+
+    The kill comes before the job writes anything to the cache (a timer during the replay raced with a fast
+    replay that finished and cached its result first), so the retry must replay again.
+    """
     attempts = Path(marker)
     with attempts.open("a") as f:
         f.write(f"{os.getpid()}\n")
     if len(attempts.read_text().split()) == 1:
-        threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGKILL)).start()
-        fn(task)
-        time.sleep(120)
+        os.kill(os.getpid(), signal.SIGKILL)
+        time.sleep(120)  # not reached: SIGKILL cannot be caught
     return fn(task)
 
 
@@ -334,7 +336,7 @@ class _Faulty(RayExecutor):
 def test_ray_worker_killed_mid_job_is_retried(
     inputs: dict[str, Any], local: SweepReport, ray_session: Any
 ) -> None:
-    """A worker SIGKILLed during a replay: Ray retries the job in a new worker; the table is the same."""
+    """A worker SIGKILLed while it runs a job: Ray retries the job in a new worker; the table is the same."""
     tmp = inputs["tmp"]
     marker = tmp / "attempts"
     victim = (inputs["logs"][1], "gt")
