@@ -628,35 +628,6 @@ class GateRow:
 
 
 @dataclass(frozen=True)
-class GraphletRow:
-    """The best match h_g in the candidate keyframe of one query graphlet g (``/loop/topology``).
-
-    Attributes:
-        query_graphlet: Index of g in the query's signature.
-        match_graphlet: Index of h_g in the candidate's signature.
-        query_nodes: Node ids of g.
-        match_nodes: The node of h_g matched to each node of g (the best correspondence σ).
-        w: w(g, h_g) = S_sem · S_shape.
-        s_sem: S_sem(g, h_g).
-        s_shape: S_shape(g, h_g).
-        n_edges: Functional edges of the query inside g.
-        n_preserved: Of those, the edges h_g preserves under σ.
-        psi: ψ(g, h_g) (NaN when g has no functional edge).
-    """
-
-    query_graphlet: int
-    match_graphlet: int
-    query_nodes: tuple[str, ...]
-    match_nodes: tuple[str, ...]
-    w: float
-    s_sem: float
-    s_shape: float
-    n_edges: int
-    n_preserved: int
-    psi: float
-
-
-@dataclass(frozen=True)
 class CandidateRow:
     """A loop candidate of the query keyframe with its verification and gate decision.
 
@@ -684,7 +655,7 @@ class CandidateRow:
     verification: VerificationRow | None
     gate: GateRow | None
     s_f: float = math.nan
-    graphlets: tuple[GraphletRow, ...] = ()
+    graphlets: tuple[msgs.GraphletMatch, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -1367,25 +1338,11 @@ def loop_history(log: Log, kf_id: int) -> LoopHistory:
     topo = next((t for t in topos if t.query_kf == kf_id), None)
     topo_by = {t.kf_id: t for t in topo.candidates} if topo is not None else {}
 
-    def topo_terms(c: msgs.LoopCandidate) -> tuple[float, tuple[GraphletRow, ...]]:
+    def topo_terms(c: msgs.LoopCandidate) -> tuple[float, tuple[msgs.GraphletMatch, ...]]:
         t = topo_by.get(c.kf_id)
         if c.stream is CandidateStream.VISUAL or t is None:
             return math.nan, ()
-        return t.s_f, tuple(
-            GraphletRow(
-                g.query_graphlet,
-                g.match_graphlet,
-                tuple(g.query_nodes),
-                tuple(g.match_nodes),
-                g.w,
-                g.s_sem,
-                g.s_shape,
-                g.n_edges,
-                g.n_preserved,
-                g.psi,
-            )
-            for g in t.matches
-        )
+        return t.s_f, tuple(t.matches)
 
     rows = tuple(
         CandidateRow(
