@@ -6,7 +6,6 @@ import inspect
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
 import pytest
 
 import fslam.external as ext
@@ -16,6 +15,7 @@ from fslam.perceive import LlmAuthError, LlmCallError, PerceiveError, context_ca
 from fslam.pipeline import Cassette, CassetteMode, PipelineError, StageContext
 from fslam.pipeline import cassette as pipeline_cassette
 from fslam.pipeline import errors as pipeline_errors
+from tests.perceive.helpers import cassette_ctx
 
 
 def test_the_runner_re_exports_the_same_objects() -> None:
@@ -69,18 +69,6 @@ def test_context_caller_works_over_any_call_server() -> None:
     assert (out.ok, out.text()) == (True, '{"ok": true}')
 
 
-def ctx(cassette: Cassette, frame: int = 0) -> StageContext:
-    return StageContext(
-        frame=frame,
-        stamp_ns=0,
-        inputs={},
-        feedback={},
-        rng=np.random.default_rng(0),
-        stage="perceive",
-        _cassette=cassette,
-    )
-
-
 def test_a_failed_llm_call_is_recorded_and_replayed() -> None:
     """LlmCallError stays an ExternalCallError: the cassette records it and a replay yields the same failure."""
 
@@ -88,10 +76,10 @@ def test_a_failed_llm_call_is_recorded_and_replayed() -> None:
         raise LlmCallError("http_503", 3, "service unavailable")
 
     rec = Cassette(CassetteMode.RECORD)
-    got = ctx(rec, 4).call("llm", {"q": 1}, fail)
+    got = cassette_ctx(rec, 4).call("llm", {"q": 1}, fail)
     assert not got.ok and parse_call_error(got.error) == ("http_503", 3)
     entries = rec.take("perceive")
-    replayed = ctx(Cassette(CassetteMode.REPLAY, entries), 4).call("llm", {"q": 1}, None)
+    replayed = cassette_ctx(Cassette(CassetteMode.REPLAY, entries), 4).call("llm", {"q": 1}, None)
     assert replayed == got
     assert issubclass(LlmAuthError, ExternalCallError)
 
@@ -104,5 +92,5 @@ def test_a_perceive_error_is_not_recorded() -> None:
 
     rec = Cassette(CassetteMode.RECORD)
     with pytest.raises(PerceiveError, match="bad input"):
-        ctx(rec).call("llm", {"q": 2}, broken)
+        cassette_ctx(rec).call("llm", {"q": 2}, broken)
     assert rec.take("perceive") == ()

@@ -198,3 +198,21 @@ def prompts_from_scene(
         suppressed=suppressed,
         scene_type=scene.scene_type.value,
     )
+
+
+def random_rgb(seed: int = 0) -> np.ndarray:
+    """A 48×64 RGB frame of uniform noise, for the model back ends' tests."""
+    return np.random.default_rng(seed).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+
+
+def cassette_ctx(cassette: Cassette, frame: int = 0) -> StageContext:
+    """A perceive-stage context whose external calls go through ``cassette``."""
+    return StageContext(
+        frame=frame,
+        stamp_ns=0,
+        inputs={},
+        feedback={},
+        rng=np.random.default_rng(0),
+        stage="perceive",
+        _cassette=cassette,
+    )

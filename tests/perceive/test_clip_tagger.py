@@ -11,7 +11,8 @@ import pytest
 
 from fslam.errors import ConfigError
 from fslam.perceive.clip_tagger import ClipModel, ClipTaggerConfig, scene_vocabulary, select_tags, tag_frame
-from fslam.pipeline import Cassette, CassetteMode, StageContext
+from fslam.pipeline import Cassette, CassetteMode
+from tests.perceive.helpers import cassette_ctx, random_rgb
 
 torch = pytest.importorskip("torch", reason="the CLIP tagger needs torch")
 transformers = pytest.importorskip("transformers", reason="the CLIP tagger needs transformers")
@@ -84,22 +85,6 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tiny_clip(tmp_path_factory)
 
 
-def _image(seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).integers(0, 256, (48, 64, 3), dtype=np.uint8)
-
-
-def _ctx(cassette: Cassette, frame: int = 0) -> StageContext:
-    return StageContext(
-        frame=frame,
-        stamp_ns=0,
-        inputs={},
-        feedback={},
-        rng=np.random.default_rng(0),
-        stage="perceive",
-        _cassette=cassette,
-    )
-
-
 def test_scene_vocabulary_holds_the_knowledge_labels_and_cues() -> None:
     """Objects, carriers, units and scene cues, normalised, sorted, once each."""
     vocab = scene_vocabulary()
@@ -113,7 +98,7 @@ def test_scores_are_clips_zero_shot_probabilities(weights: Path) -> None:
     """The tagger's scores equal softmax(logits_per_image) of the checkpoint's own forward pass."""
     labels = ("drawer", "handle", "refrigerator", "sink")
     model = ClipModel(ClipTaggerConfig(model_path=str(weights), labels=labels))
-    rgb = _image()
+    rgb = random_rgb()
     scores = model.scores(rgb)
     hf = transformers.CLIPModel.from_pretrained(str(weights), local_files_only=True).eval()
     tok = transformers.AutoTokenizer.from_pretrained(str(weights), local_files_only=True)
@@ -139,12 +124,14 @@ def test_record_then_replay_without_weights_is_identical(weights: Path, tmp_path
     folder = shutil.copytree(weights, tmp_path / "w")
     cfg = ClipTaggerConfig(model_path=str(folder), top_k=5, min_score=0.0)
     rec = Cassette(CassetteMode.RECORD)
-    tags, scores = tag_frame(_ctx(rec), ClipModel(cfg), _image(), frame=2)
+    tags, scores = tag_frame(cassette_ctx(rec), ClipModel(cfg), random_rgb(), frame=2)
     assert len(tags) == 5 and list(scores) == sorted(scores, reverse=True)
     assert set(tags) <= set(scene_vocabulary())
     entries = rec.take("perceive")
     shutil.rmtree(folder)
-    again = tag_frame(_ctx(Cassette(CassetteMode.REPLAY, entries)), ClipModel(cfg), _image(), frame=2)
+    again = tag_frame(
+        cassette_ctx(Cassette(CassetteMode.REPLAY, entries)), ClipModel(cfg), random_rgb(), frame=2
+    )
     assert again == (tags, scores)
 
 
@@ -152,7 +139,11 @@ def test_record_then_replay_without_weights_is_identical(weights: Path, tmp_path
 def test_without_weights_the_error_names_the_key(path: str) -> None:
     """Recording without weights: one line naming perceive.clip.model_path."""
     with pytest.raises(ConfigError, match=r"perceive\.clip\.model_path") as err:
-        tag_frame(_ctx(Cassette(CassetteMode.RECORD)), ClipModel(ClipTaggerConfig(model_path=path)), _image())
+        tag_frame(
+            cassette_ctx(Cassette(CassetteMode.RECORD)),
+            ClipModel(ClipTaggerConfig(model_path=path)),
+            random_rgb(),
+        )
     assert "\n" not in str(err.value)
 
 

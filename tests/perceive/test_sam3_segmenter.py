@@ -27,6 +27,7 @@ from fslam.perceive.sam3_segmenter import (
     segment_image,
 )
 from fslam.pipeline import Cassette, CassetteMode, StageContext
+from tests.perceive.helpers import cassette_ctx, random_rgb
 
 torch = pytest.importorskip("torch", reason="the SAM3 back end needs torch")
 transformers = pytest.importorskip("transformers", reason="the SAM3 back end needs transformers")
@@ -106,22 +107,6 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tiny_sam3(tmp_path_factory)
 
 
-def _image(seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).integers(0, 256, (48, 64, 3), dtype=np.uint8)
-
-
-def _ctx(cassette: Cassette, frame: int = 0) -> StageContext:
-    return StageContext(
-        frame=frame,
-        stamp_ns=0,
-        inputs={},
-        feedback={},
-        rng=np.random.default_rng(0),
-        stage="perceive",
-        _cassette=cassette,
-    )
-
-
 def segment_frame(
     ctx: StageContext, model: Sam3Model, rgb: np.ndarray, prompts: PromptSet, rules: Rules2DConfig, **kw: int
 ) -> DetectionSet:
@@ -162,7 +147,7 @@ def test_answer_follows_the_processor_formulas(weights: Path) -> None:
     """score = sigmoid(logit)·sigmoid(presence) over the confidence, boxes in pixels, masks at image size."""
     cfg = Sam3SegmenterConfig(model_path=str(weights), confidence=0.0)
     model = Sam3Model(cfg)
-    rgb = _image()
+    rgb = random_rgb()
     ans = model.answer(rgb, "drawer")
     hf = transformers.Sam3Model.from_pretrained(str(weights), local_files_only=True).eval()
     tok = transformers.AutoTokenizer.from_pretrained(str(weights), local_files_only=True)
@@ -210,7 +195,7 @@ def test_pixels_are_the_processors_input(weights: Path) -> None:
 
 def test_two_stage_prompt_flow_and_masks_into_the_detection_set(weights: Path) -> None:
     """Stage 2 asks the unit only when a trigger survived stage 1; kept masks are the model's masks."""
-    rgb = _image()
+    rgb = random_rgb()
     model = _Asked(Sam3SegmenterConfig(model_path=str(weights), confidence=0.0))
     res = segment_image(model, rgb, PROMPTS, OPEN, frame=3, stamp_ns=7)
     assert model.asked == ["cabinet", "drawer", "handle"]
@@ -237,15 +222,15 @@ def test_record_then_replay_without_weights_is_identical(weights: Path, tmp_path
     folder = shutil.copytree(weights, tmp_path / "w")
     cfg = Sam3SegmenterConfig(model_path=str(folder), confidence=0.0)
     codec = codec_for(DetectionSet)
-    rgb = _image(1)
+    rgb = random_rgb(1)
     rec = Cassette(CassetteMode.RECORD)
-    live = segment_frame(_ctx(rec), Sam3Model(cfg), rgb, PROMPTS, OPEN)
+    live = segment_frame(cassette_ctx(rec), Sam3Model(cfg), rgb, PROMPTS, OPEN)
     entries = rec.take("perceive")
     requests = [e.request_json for e in entries]
     assert sum('"request":"identity"' in r for r in requests) == 1
     shutil.rmtree(folder)
     rep = Cassette(CassetteMode.REPLAY, entries)
-    again = segment_frame(_ctx(rep), Sam3Model(cfg), rgb, PROMPTS, OPEN)
+    again = segment_frame(cassette_ctx(rep), Sam3Model(cfg), rgb, PROMPTS, OPEN)
     assert codec.encode(again) == codec.encode(live) and len(live.detections) > 0
 
 
@@ -255,7 +240,9 @@ def test_model_identity_is_in_every_request_and_follows_the_weights(weights: Pat
     keys = []
     for _ in range(2):
         c = Cassette(CassetteMode.RECORD)
-        segment_frame(_ctx(c), Sam3Model(Sam3SegmenterConfig(model_path=str(folder))), _image(), NONE, SHUT)
+        segment_frame(
+            cassette_ctx(c), Sam3Model(Sam3SegmenterConfig(model_path=str(folder))), random_rgb(), NONE, SHUT
+        )
         keys.append({e.key for e in c.take("perceive") if '"request":"identity"' not in e.request_json})
         (folder / "extra.bin").write_bytes(b"x")
     assert len(keys[0]) == 1 and not keys[0] & keys[1]
@@ -266,7 +253,7 @@ def test_without_weights_the_error_names_the_key(path: str) -> None:
     """Recording without weights: one line naming perceive.sam3.model_path."""
     model = Sam3Model(Sam3SegmenterConfig(model_path=path))
     with pytest.raises(ConfigError, match=r"perceive\.sam3\.model_path") as err:
-        segment_frame(_ctx(Cassette(CassetteMode.RECORD)), model, _image(), PROMPTS, OPEN)
+        segment_frame(cassette_ctx(Cassette(CassetteMode.RECORD)), model, random_rgb(), PROMPTS, OPEN)
     assert "\n" not in str(err.value)
 
 
@@ -276,10 +263,10 @@ def test_a_replay_miss_names_the_prompt_service(weights: Path) -> None:
 
     rec = Cassette(CassetteMode.RECORD)
     model = Sam3Model(Sam3SegmenterConfig(model_path=str(weights)))
-    segment_frame(_ctx(rec), model, _image(0), NONE, SHUT)
+    segment_frame(cassette_ctx(rec), model, random_rgb(0), NONE, SHUT)
     rep = Cassette(CassetteMode.REPLAY, rec.take("perceive"))
     with pytest.raises(CassetteMissError, match="segmenter"):
-        segment_frame(_ctx(rep), model, _image(5), NONE, SHUT)
+        segment_frame(cassette_ctx(rep), model, random_rgb(5), NONE, SHUT)
 
 
 def test_config_checks_name_their_keys() -> None:
@@ -299,11 +286,11 @@ def test_cuda_runs_where_there_is_one_else_names_the_key(weights: Path) -> None:
     cfg = Sam3SegmenterConfig(model_path=str(weights), device="cuda", confidence=0.0)
     if not torch.cuda.is_available():
         with pytest.raises(ConfigError, match=r"perceive\.sam3\.device"):
-            Sam3Model(cfg).answer(_image(), "drawer")
+            Sam3Model(cfg).answer(random_rgb(), "drawer")
         return
-    on_gpu = Sam3Model(cfg).answer(_image(), "drawer")
+    on_gpu = Sam3Model(cfg).answer(random_rgb(), "drawer")
     on_cpu = Sam3Model(Sam3SegmenterConfig(model_path=str(weights), confidence=0.0)).answer(
-        _image(), "drawer"
+        random_rgb(), "drawer"
     )
     np.testing.assert_allclose(on_gpu.scores, on_cpu.scores, atol=1e-3)
 

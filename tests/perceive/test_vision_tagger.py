@@ -21,7 +21,7 @@ from fslam.perceive.vision_tagger import (
     vision_tag_frame,
 )
 from fslam.pipeline import Cassette, CassetteMode, StageContext
-from tests.perceive.helpers import KEY, Sleeps
+from tests.perceive.helpers import KEY, Sleeps, cassette_ctx, random_rgb
 
 VOCAB = ("drawer", "handle", "refrigerator", "kitchen")
 
@@ -36,22 +36,6 @@ def _completion(content: str) -> bytes:
             "usage": {"prompt_tokens": 10, "completion_tokens": 5},
         }
     ).encode()
-
-
-def _image() -> np.ndarray:
-    return np.random.default_rng(3).integers(0, 256, (48, 64, 3), dtype=np.uint8)
-
-
-def _ctx(cassette: Cassette) -> StageContext:
-    return StageContext(
-        frame=4,
-        stamp_ns=0,
-        inputs={},
-        feedback={},
-        rng=np.random.default_rng(0),
-        stage="perceive",
-        _cassette=cassette,
-    )
 
 
 def _client(server: SimulatedLlmServer, cfg: VisionTaggerConfig) -> LlmClient:
@@ -73,9 +57,9 @@ def test_image_in_the_request_vocabulary_in_the_prompt_tags_from_the_reply(
     }
     server.push_faults(Fault(body=_completion("```json\n" + json.dumps(reply) + "\n```")))
     cfg = VisionTaggerConfig(model="llava-test", labels=VOCAB, min_score=0.3)
-    rgb = _image()
+    rgb = random_rgb(3)
     cassette = Cassette(CassetteMode.RECORD)
-    tags = vision_tag_frame(_ctx(cassette), _client(server, cfg), cfg, rgb, frame=4)
+    tags = vision_tag_frame(cassette_ctx(cassette, 4), _client(server, cfg), cfg, rgb, frame=4)
     assert (tags.tags, tags.scores, tags.rejected) == (("drawer", "handle"), (0.9, 0.7), ("spaceship",))
 
     (got,) = server.requests
@@ -99,14 +83,14 @@ def test_replay_needs_no_server(server: SimulatedLlmServer) -> None:
     server.push_faults(Fault(body=_completion(json.dumps({"tags": [{"label": "refrigerator", "score": 1}]}))))
     cfg = VisionTaggerConfig(labels=VOCAB)
     rec = Cassette(CassetteMode.RECORD)
-    live = vision_tag_frame(_ctx(rec), _client(server, cfg), cfg, _image())
+    live = vision_tag_frame(cassette_ctx(rec, 4), _client(server, cfg), cfg, random_rgb(3))
     offline = vision_client(cfg, LlmConfig())  # no base_url: a live call would be a ConfigError
     again = vision_tag_frame(
-        _ctx(Cassette(CassetteMode.REPLAY, rec.take("perceive"))), offline, cfg, _image()
+        cassette_ctx(Cassette(CassetteMode.REPLAY, rec.take("perceive")), 4), offline, cfg, random_rgb(3)
     )
     assert again == live and live.tags == ("refrigerator",)
     with pytest.raises(ConfigError, match=r"perceive\.llm\.base_url"):
-        vision_tag_frame(_ctx(Cassette(CassetteMode.RECORD)), offline, cfg, _image())
+        vision_tag_frame(cassette_ctx(Cassette(CassetteMode.RECORD), 4), offline, cfg, random_rgb(3))
 
 
 def test_a_reply_of_the_wrong_shape_is_a_recorded_failure(server: SimulatedLlmServer) -> None:
@@ -115,10 +99,10 @@ def test_a_reply_of_the_wrong_shape_is_a_recorded_failure(server: SimulatedLlmSe
     cfg = VisionTaggerConfig(labels=VOCAB)
     rec = Cassette(CassetteMode.RECORD)
     with pytest.raises(PerceiveError, match=r"frame 4: the vision tagger failed: .*tags\[0\]") as live:
-        vision_tag_frame(_ctx(rec), _client(server, cfg), cfg, _image(), frame=4)
+        vision_tag_frame(cassette_ctx(rec, 4), _client(server, cfg), cfg, random_rgb(3), frame=4)
     rep = Cassette(CassetteMode.REPLAY, rec.take("perceive"))
     with pytest.raises(PerceiveError) as replayed:
-        vision_tag_frame(_ctx(rep), vision_client(cfg, LlmConfig()), cfg, _image(), frame=4)
+        vision_tag_frame(cassette_ctx(rep, 4), vision_client(cfg, LlmConfig()), cfg, random_rgb(3), frame=4)
     assert str(replayed.value) == str(live.value)
 
 
@@ -172,7 +156,7 @@ def test_the_stage_tags_through_the_vision_endpoint(server: SimulatedLlmServer, 
         vision_tagger=VisionTaggerConfig(base_url=server.url, model="llava-test", labels=VOCAB),
     )
     assert PERCEIVE.backends(cfg)[0] == ("tagger", BackendKind.REAL)
-    rgb = _image()
+    rgb = random_rgb(3)
     frame = Frame(0, 5, rgb, None, 1000.0, CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0), None)
     stage = PERCEIVE.factory(cfg, StageEnv(seed=0, live=True))
     cassette = Cassette(CassetteMode.RECORD)
